@@ -2,13 +2,15 @@
 import glob
 import json
 import os
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
 import nqcs
 from nqcs.examples import robot_arms as ra
-from helpers import ErrorThreshold, assert_same, linear_loop, linear_plant, pd_controller
+from helpers import ErrorThreshold, assert_same, linear_loop, linear_plant, pd_controller  # noqa: F401
+from nqcs.triggers import Trigger
 
 # W acts only through the ETM: the time-triggered cases run once
 _ARMS_CASES = [(tr, rd) for tr in ("event", "time") for rd in (ra.W_READINGS if tr == "event" else ra.W_READINGS[:1])]
@@ -87,9 +89,29 @@ def test_uncompilable_function_falls_back_with_the_reason():
     assert res.meta["engine"] == "reference" and res.success
 
 
+@dataclass(frozen=True)
+class JsonTrigger(Trigger):
+    threshold: float
+
+    def evaluate(self, z, e, mu, m, kappa, layout):
+        return float(json.dumps(self.threshold))
+
+
+@dataclass(frozen=True)
+class DictTrigger(Trigger):
+    table: dict
+
+    def evaluate(self, z, e, mu, m, kappa, layout):
+        return 1.0
+
+
 def test_user_components_and_methods_fall_back_with_the_reason():
-    with pytest.warns(nqcs.FallbackWarning, match="network 'net': trigger ErrorThreshold"):
-        r = nqcs.simulate(linear_loop(trigger=ErrorThreshold(0.1)), 0.5, xp0=[1, 0], xr0=[0, 0], engine="fast")
+    with pytest.warns(nqcs.FallbackWarning, match=r"network 'net': trigger JsonTrigger: numba cannot compile "
+                                                  r"JsonTrigger.evaluate: .*json"):
+        r = nqcs.simulate(linear_loop(trigger=JsonTrigger(0.1)), 0.5, xp0=[1, 0], xr0=[0, 0], engine="fast")
+    assert r.meta["engine"] == "reference" and r.success
+    with pytest.warns(nqcs.FallbackWarning, match=r"field table = \{'a': 1\} cannot be passed to compiled code"):
+        r = nqcs.simulate(linear_loop(trigger=DictTrigger({"a": 1})), 0.5, xp0=[1, 0], xr0=[0, 0], engine="fast")
     assert r.meta["engine"] == "reference"
     with pytest.warns(nqcs.FallbackWarning, match="runs method='rk4' only"):
         nqcs.simulate(linear_loop(), 0.2, xp0=[1, 0], xr0=[0, 0], engine="fast", method="dop853")
@@ -162,9 +184,11 @@ def test_batch_over_parameters_and_its_errors():
 
 
 def test_linear_family_with_a_dynamic_controller():
-    """Every piece linear: the fused linear kernel (cached on disk), against the reference engine."""
-    from nqcs.kernels import fast
+    """Every piece linear: the fused linear flow map (cached on disk), against the reference engine."""
+    import sys
+
     from nqcs.compile import compile_model, pack
+    from nqcs.kernels import _nbfuncs
 
     ctrl = nqcs.System.linear([[-1.0]], [[1.0, 0.0, -1.0, 0.0]], [[-2.0]], [[-1.0, -1.0, 1.0, 1.0]], name="pi")
     nets = [nqcs.Network("s", [nqcs.Node("y1", ["yp[0]", "yr[0]"]), nqcs.Node("y2", ["yp[1]"])], T=0.04,
@@ -173,7 +197,8 @@ def test_linear_family_with_a_dynamic_controller():
                          T=0.03, Delta=0.0)]
     sysm = nqcs.NetworkedSystem(plant=linear_plant(), controller=ctrl, networks=nets,
                                 feedforward=nqcs.System.static_gain([[0.0, 0.0]]))
-    assert pack.prepare(compile_model(sysm))[3]["kernel"] is fast.kernel_linear
+    pk = pack.prepare(compile_model(sysm))[3]
+    assert sys.modules[pk["kernel"].__module__].rhs is _nbfuncs.linear_rhs and pk["kernel_cache"].startswith("cached")
     kw = dict(xp0=[1.0, -1.0], xr0=[0.2, 0.1], xc0=[0.3])
     assert_same(nqcs.simulate(sysm, 4.0, engine="fast", **kw), nqcs.simulate(sysm, 4.0, engine="reference", **kw))
 
@@ -227,7 +252,6 @@ def test_a_kernel_for_user_functions_is_compiled_once_per_machine(tmp_path):
 
 def test_functions_not_importable_from_another_process_run_in_the_per_process_kernel():
     from nqcs.compile import compile_model, pack
-    from nqcs.kernels import fast as fk
 
     def local_f(t, x, u, p):
         return np.array([-x[0] + u[0]])
@@ -236,7 +260,8 @@ def test_functions_not_importable_from_another_process_run_in_the_per_process_ke
     s = nqcs.NetworkedSystem(plant=plant, controller=nqcs.System.static_gain([[-1.0, 1.0]]),
                              networks=[nqcs.Network("n", [nqcs.Node("y", ["yp", "yr"])], T=0.01)])
     pk = pack.prepare(compile_model(s))[3]
-    assert pk["kernel"] is fk.kernel_generic and "not importable" in pk["kernel_cache"]
+    assert "per process" in pk["kernel_cache"] and "not importable" in pk["kernel_cache"]
+    assert pk["kernel"].__module__.startswith("nqcs_kernel_pp")     # built in memory, never written
     r = nqcs.simulate(s, 0.5, xp0=[1.0], xr0=[0.0], engine="fast")
     assert r.meta["engine"] == "fast" and "per process" in r.meta["engine_info"]["kernel_cache"]
 

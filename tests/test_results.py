@@ -88,6 +88,11 @@ def test_a_reference_with_another_state_dimension_tracks_by_outputs(tmp_path):
         assert res.summary()["networks"][0]["max_tracking_error"] == pytest.approx(np.abs(res.eta[:, 0]).max())
     df = nqcs.simulate_batch(sysm, 0.5, xp0=[[1.0, 0.0], [0.5, 0.0]], xr0=[0.2, 0.1, 0.0], workers=1)
     assert np.all(np.isfinite(df["final_tracking_error"]))
+    full = nqcs.simulate(sysm, 0.5, xp0=[1.0, 0.0], xr0=[0.2, 0.1, 0.0])
+    assert df["max_tracking_error"][0] == pytest.approx(np.abs(full.eta[:, 0]).max(), rel=1e-12)
+    for engine in ("reference", "fast"):      # the largest error is taken over every point, stored or not
+        ev = nqcs.simulate(sysm, 0.5, xp0=[1.0, 0.0], xr0=[0.2, 0.1, 0.0], engine=engine, store="events")
+        assert ev.meta["max_tracking_error"] == pytest.approx(full.meta["max_tracking_error"], rel=1e-12)
 
 
 def _good(tmp_path):

@@ -31,6 +31,16 @@ from .triggers import NormW, PaperETM, TimeTriggered, TrackingErrorPhi, Trigger,
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name):
+    # e_eta and eta (the layout helpers that numba compiles too) import numba: only when asked for
+    if name in ("e_eta", "eta"):
+        from .compile import layout
+
+        return getattr(layout, name)
+    raise AttributeError(f"module 'nqcs' has no attribute {name!r}")
+
+
 __all__ = [
     "System", "LinearMap", "Node", "Network", "NetworkedSystem",
     "Protocol", "RoundRobin", "TryOnceDiscard",
@@ -38,5 +48,5 @@ __all__ = [
     "Trigger", "TimeTriggered", "PaperETM", "NormW", "WeightedW", "omega_interval", "TrackingErrorPhi",
     "TimingLaw", "Constant", "Uniform", "Trace",
     "simulate", "simulate_batch", "FallbackWarning", "SimulationResult", "load", "diagnose",
-    "Status", "CompileNotice", "STATUS_SUCCESS", "STATUS_DIVERGED", "__version__",
+    "Status", "CompileNotice", "STATUS_SUCCESS", "STATUS_DIVERGED", "__version__", "e_eta", "eta",
 ]

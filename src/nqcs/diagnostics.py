@@ -207,13 +207,15 @@ def _check_tracking_lost(ctx):
         return []
     e0 = float(ctx.eta_norm[0])
     e_late = float(ctx.eta_norm[late].max())
-    ref = res.x_r if res.x_p.shape[1] == res.x_r.shape[1] else res.z[:, len(res.eta_labels):2 * len(res.eta_labels)]
+    by_state = res.x_p.shape[1] == res.x_r.shape[1]
+    ref = res.x_r if by_state else res.z[:, len(res.eta_labels):2 * len(res.eta_labels)]
     scale = REF_FRACTION * float(np.max(np.linalg.norm(ref, axis=1)))
+    err, rname = ("|x_p - x_r|", "|x_r|") if by_state else ("|y_p - y_r|", "|y_r|")
     if e_late > max(e0, scale, ETA_FLOOR):
         return [_warning("tracking-lost", None, (
-            f"the tracking error |x_p - x_r| did not decay: its largest value over the last tenth of the horizon "
+            f"the tracking error {err} did not decay: its largest value over the last tenth of the horizon "
             f"(t >= {t_late:.4g}) is {e_late:.4g}, above its initial value |eta(0, 0)| = {e0:.4g}"
-            + (f" and above {REF_FRACTION:.0%} of the largest |x_r| ({scale:.4g})." if scale > e0 else ".")))]
+            + (f" and above {REF_FRACTION:.0%} of the largest {rname} ({scale:.4g})." if scale > e0 else ".")))]
     return []
 
 

@@ -39,6 +39,7 @@ class Status(IntEnum):
     NONFINITE_SIGNAL = 3   #: a networked signal was not finite at a sampling instant
     NONFINITE_GAMMA = 4    #: the trigger's Gamma_i was not finite
     CANCELLED = 5          #: stopped by Ctrl-C (the worker thread's cancel flag)
+    INVALID_NODE = 6       #: a user protocol chose a node outside 0 .. ell_i - 1
 
     @property
     def label(self) -> str:

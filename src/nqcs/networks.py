@@ -163,6 +163,19 @@ class NetworkLayout:
         Local entries of each node.
     channel_index : dict
         Channel name -> local indices of that channel's entries.
+    yp, yr, uf, uc : ndarray of int
+        The same local indices, one attribute per channel (``e[layout.uc]`` is ``e_c``).
+    eta_p, eta_r : ndarray of int
+        For each output component with an end on this network, the local index of its
+        ``y_p`` and ``y_r`` entry (``-1`` where that end is not on this network).
+    pair_p, pair_r : ndarray of int
+        The local indices of the output components with both ends on this network.
+    node_lo, node_hi : ndarray of int
+        Node ``l`` holds the local entries ``node_lo[l]:node_hi[l]``.
+
+    A user ``W``, ``phi``, trigger or protocol that reads only these array attributes (and
+    :func:`nqcs.e_eta` / :func:`nqcs.eta`) runs in the compiled engine too, where ``layout`` is a
+    :class:`nqcs.compile.layout.PackedLayout` with the same fields.
     """
 
     def __init__(self, name, node_names, entries, n_y, n_u):
@@ -188,6 +201,11 @@ class NetworkLayout:
         pairs = [(local[("yp", k)], local[("yr", k)]) for k in ks if ("yp", k) in local and ("yr", k) in local]
         self.pair_p = np.array([p for p, _ in pairs], dtype=np.intp)
         self.pair_r = np.array([r for _, r in pairs], dtype=np.intp)
+        # the same index arrays under the names a compiled user function sees (nqcs.compile.layout.PackedLayout)
+        self.yp, self.yr, self.uf, self.uc = (self.channel_index[c] for c in CHANNELS)
+        self.eta_p, self.eta_r = self._eta_p, self._eta_r
+        self.node_lo = np.array([s.start for s in slices], dtype=np.intp)
+        self.node_hi = np.array([s.stop for s in slices], dtype=np.intp)
 
     def __len__(self):
         return len(self.signals)

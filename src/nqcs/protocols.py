@@ -52,9 +52,14 @@ class Protocol:
             raise TypeError(f"protocol {type(self).__name__}: select must return (node, state), got {out!r}") from None
         n = len(node_errors)
         if isinstance(node, (bool, np.bool_)) or not isinstance(node, (int, np.integer)) or not 0 <= node < n:
-            raise ValueError(f"protocol {type(self).__name__}: select returned node {node!r}; expected an integer "
-                             f"in 0..{n - 1} (0-based, the network has {n} nodes)")
+            raise ValueError(invalid_node_message(self, node, n))
         return int(node), new_state
+
+
+def invalid_node_message(protocol, node, n) -> str:
+    """The error for a protocol that chose no valid node (both engines)."""
+    return (f"protocol {type(protocol).__name__}: select returned node {node!r}; expected an integer in 0..{n - 1} "
+            f"(0-based, the network has {n} nodes)")
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ class Quantizer:
     """Base class; see the module docstring."""
 
     name = "quantizer"
+    code = -1                 # the compiled engine's quantizer code; -1: a user quantizer, compiled from quantize
 
     def quantize(self, z: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
         raise NotImplementedError
@@ -73,6 +74,7 @@ class UniformQuantizer(Quantizer):
     error_bound: float
     range: float = math.inf
     name = "uniform"
+    code = 1
 
     def __post_init__(self):
         n = check_positive("uniform quantizer", "error_bound", self.error_bound)

@@ -423,10 +423,6 @@ def _build_result(model, raw, options) -> SimulationResult:
         engine_info=raw.get("engine_info"),
         max_tracking_error=None if raw["max_eta"] != raw["max_eta"] else float(raw["max_eta"]),
     )
-    if meta["max_tracking_error"] is None and A["t"].size:
-        # n_r != n_p: the tracking error is y_p - y_r (SimulationResult.eta), known at the stored points
-        d = A["z"][:, :model.n_y] - A["z"][:, model.n_y:2 * model.n_y]
-        meta["max_tracking_error"] = float(np.max(np.linalg.norm(d, axis=1)))
     res = SimulationResult(
         t=A["t"], j=A["j"], x_p=X[:, :n_p].copy(), x_r=X[:, n_p:n_p + n_r].copy(), x_c=X[:, n_p + n_r:].copy(),
         z=A["z"], zhat=A["zhat"], e=A["e"], mu=A["mu"], tau=A["tau"], kappa=A["kappa"], b=A["b"].astype(np.int8),

@@ -98,6 +98,7 @@ class NormW:
     """
 
     channels: tuple[str, ...] = ("eta", "r", "mu")
+    code = 0                  # the compiled engine's W code (nqcs.kernels.fast)
 
     def __post_init__(self):
         object.__setattr__(self, "channels", _channels("NormW", self.channels, _W_CHANNELS))
@@ -130,6 +131,7 @@ class WeightedW:
 
     omega: float
     channels: tuple[str, ...] = ("eta", "c")
+    code = 1                  # the compiled engine's W code (nqcs.kernels.fast)
 
     def __post_init__(self):
         object.__setattr__(self, "omega", check_positive("WeightedW", "omega", self.omega))
@@ -152,6 +154,8 @@ class WeightedW:
 @dataclass(frozen=True)
 class TrackingErrorPhi:
     """``phi_i(z_i) = |eta_i|^2``: the squared local tracking error ``y_p^i - y_r^i`` (eq 33)."""
+
+    code = 0                  # the compiled engine's phi code (nqcs.kernels.fast)
 
     def __call__(self, z, layout) -> float:
         eta = layout.eta(z)
@@ -222,7 +226,13 @@ class PaperETM(Trigger):
 
     def evaluate(self, z, e, mu, m, kappa, layout):
         w = self.W(e, mu, m, kappa, 0, layout)
-        return self.gamma * w * w - self.rho * self.lambda_bar * self.phi(z, layout)  # eq (25), b_i = 0
+        ph = self.phi(z, layout)
+        gamma = self.gamma * w * w - self.rho * self.lambda_bar * ph    # eq (25), b_i = 0
+        try:
+            finite = math.isfinite(float(w)) and math.isfinite(float(ph))
+        except (TypeError, ValueError):
+            return gamma                        # not a number: the engine names the fault
+        return gamma if finite else math.nan    # W, phi map into [0, inf) (Assumptions 5, 7): inf decides nothing
 
 
 TRIGGERS = {"time": TimeTriggered, "time-triggered": TimeTriggered}

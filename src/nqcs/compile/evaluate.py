@@ -49,7 +49,9 @@ def nonfinite_message(network, t: float, gamma: bool, detail: str = "") -> str:
     t = float(t)
     if gamma:
         return (f"network '{network.name}': trigger {type(network.trigger).__name__} returned Gamma = NaN at the "
-                f"sampling instant t={t!r}{detail}; a NaN cannot decide a transmission (eq 25: sent iff Gamma >= 0)")
+                f"sampling instant t={t!r}{detail}; a NaN cannot decide a transmission (eq 25: sent iff Gamma >= 0)"
+                + ("; the paper's ETM gives NaN when its W or phi is not finite (Assumptions 5 and 7)"
+                   if type(network.trigger).__name__ == "PaperETM" else ""))
     return (f"network '{network.name}': a signal it carries is not finite at the sampling instant t={t!r}{detail} "
             "while the states are; the protocol and the trigger cannot use it (check the output functions)")
 

@@ -1,11 +1,17 @@
-"""Packing a model for the compiled engine: which kernel family runs it, and its tables.
+"""Packing a model for the compiled engine: which kernel runs it, and its tables.
 
 :func:`prepare` turns a :class:`~nqcs.compile.Model` into the packed arrays the kernel reads
-(per network, per node) and chooses the kernel: a registered fused flow
-(:mod:`nqcs.compile.registry`), the linear family, or a kernel generated for the model's own
-functions (:mod:`nqcs.kernels.generated`); it raises :class:`NotCompilable`, naming the piece,
-for what the compiled engine cannot run. Only this module sees both the model's classes and the
-kernels.
+(per network, per node: :data:`nqcs.kernels.fast.TABLES`) and chooses the kernel: the cached
+linear family, or one generated for the model (:mod:`nqcs.kernels.generated`) around a
+registered fused flow (:mod:`nqcs.compile.registry`) or the model's own functions, with the
+user's W, phi, triggers, protocols and quantizers compiled into its hooks
+(:mod:`nqcs.compile.pieces`). It raises :class:`NotCompilable`, naming the piece and numba's
+reason, for what the compiled engine cannot run. Only this module sees both the model's
+classes and the kernels.
+
+Each built-in component declares its kernel code in its own class (``code``: protocols 0/1,
+triggers 0/1, W 0/1, phi 0, quantizers 1); a subclass that does not declare one again is a user
+piece, compiled from its own method, so that overriding ``select`` can never be ignored.
 """
 from __future__ import annotations
 
@@ -15,7 +21,6 @@ import weakref
 import numpy as np
 
 from ..kernels import _nbfuncs as nbf
-from ..kernels.fast import _per_process_flow_kernel, kernel_generic, kernel_linear
 
 __all__ = ["NotCompilable", "prepare"]
 
@@ -115,61 +120,133 @@ def _is_linear_loop(p, r, c, ff):
             and (ff.output is _static_zero or (lin(ff.output) and ff.output.M.size == 0)))
 
 
+def _code(obj) -> int:
+    """The kernel code ``type(obj)`` declares itself (``-1``: a user piece; inherited codes do not count)."""
+    return type(obj).__dict__.get("code", -1)
+
+
+def _trial(mod, k, p, args):
+    """Compile piece ``k`` by calling it once; NotCompilable with numba's reason, or the answer's fault."""
+    from numba.core.errors import NumbaError
+
+    from .pieces import first_line
+
+    fn = getattr(mod, f"u{k}")
+    name = getattr(p.fn, "__qualname__", repr(p.fn))
+    try:
+        out = fn(*args)
+    except NumbaError as err:
+        raise NotCompilable(f"{p.where}: numba cannot compile {name}: {first_line(err)}") from None
+    except Exception:  # noqa: BLE001 - a run-time error at the trial point (say 0/0) is the run's business
+        return
+    if p.role in ("w", "phi", "gamma"):
+        if isinstance(out, (bool, np.bool_)) or not isinstance(out, (int, float, np.integer, np.floating)):
+            raise NotCompilable(f"{p.where}: {name} returns {type(out).__name__}; it must return one number")
+    elif p.role == "select":
+        node = out[0] if isinstance(out, tuple) and len(out) == 2 else None
+        if isinstance(node, (bool, np.bool_)) or not isinstance(node, (int, np.integer)):
+            raise NotCompilable(f"{p.where}: {name} returns {out!r}; select must return (node, state) with an "
+                                "integer node")
+    elif not (isinstance(out, np.ndarray) and out.shape == args[-1].shape):
+        raise NotCompilable(f"{p.where}: {name} returns {out!r}; quantize must return an array of the input's shape")
+
+
+def _hook_trials(mod, pieces, HP, S, n_nodes):
+    """Compile the hooks (with the argument types the kernel uses) so that a typing fault names its piece."""
+    from numba.core.errors import NumbaError
+
+    from .pieces import first_line
+
+    calls = {"w": lambda p, z: mod.hw(p.index, z, z, z, 0, HP), "phi": lambda p, z: mod.hphi(p.index, z, HP),
+             "gamma": lambda p, z: mod.hgam(p.index, z, z, z, z, 0, HP),
+             "select": lambda p, z: mod.hsel(p.index, S.copy(), 0, np.zeros(n_nodes[p.index]), HP),
+             "quant": lambda p, z: mod.hq(p.index, z, HP)}
+    for p in pieces:
+        try:
+            n = p.n_state if p.role == "quant" else (0 if p.layout is None else len(p.layout.global_index))
+            calls[p.role](p, np.zeros(n))
+        except NumbaError as err:
+            raise NotCompilable(f"{p.where}: numba cannot compile the call of "
+                                f"{getattr(p.fn, '__qualname__', p.fn)!r}: {first_line(err)}") from None
+        except Exception:  # noqa: BLE001 - run-time errors at the trial point are the run's business
+            pass
+
+
 def prepare(model):
-    """Pack ``model`` for :func:`kernel`; raise :class:`NotCompilable` naming what cannot be compiled."""
+    """Pack ``model`` for the kernel; raise :class:`NotCompilable` naming what cannot be compiled."""
+    from .layout import pack_layout
+    from .pieces import piece
     from .registry import flow_for
     from ..networks import _static_zero
-    from ..protocols import RoundRobin, TryOnceDiscard
-    from ..quantizers import UniformQuantizer
-    from ..triggers import NormW, PaperETM, TimeTriggered, TrackingErrorPhi, WeightedW
 
     sysm = model.system
     N = len(model.nets)
     gidx, g_off, nd_lo, nd_hi, nd_off = [], [0], [], [], [0]
     q_kind, q_n, q_m, mu0, z_om, z_min, z_out = [], [], [], [], [], [], []
-    proto, trig, t_g, t_r, t_l, t_w = [], [], [], [], [], []
+    proto, trig, t_g, t_r, t_l, t_w, w_code, phi_code = [], [], [], [], [], [], [], []
     w_bits = np.zeros((N, 6), dtype=np.bool_)
     eta_p, eta_r, eta_off, pair_p, pair_r, pair_off, tau0 = [], [], [0], [], [], [0], []
+    pieces, n_nodes = [], []
     for i, spec in enumerate(model.nets):
         net, lay = spec.network, spec.layout
         where = f"network '{net.name}'"
-        if type(net.protocol) is RoundRobin:
-            proto.append(0)
-        elif type(net.protocol) is TryOnceDiscard:
-            proto.append(1)
+        n_nodes.append(spec.n_nodes)
+        playout = pack_layout(lay)
+        pc = _code(net.protocol)
+        if pc in (0, 1):
+            proto.append(pc)
         else:
-            raise NotCompilable(f"{where}: protocol {type(net.protocol).__name__} is a user protocol; the compiled "
-                                "engine runs RoundRobin and TryOnceDiscard")
+            proto.append(2)
+            pieces.append(piece("select", i, f"{where}: protocol {type(net.protocol).__name__}", net.protocol,
+                                n_nodes=spec.n_nodes))
         tr = net.trigger
-        if type(tr) is TimeTriggered:
+        tc = _code(tr)
+        t_g.append(0.0), t_r.append(0.0), t_l.append(0.0), t_w.append(math.nan), w_code.append(0), phi_code.append(0)
+        if tc == 0:
             trig.append(0)
-            t_g.append(0.0), t_r.append(0.0), t_l.append(0.0), t_w.append(math.nan)
-        elif type(tr) is PaperETM and type(tr.W) in (NormW, WeightedW) and type(tr.phi) is TrackingErrorPhi:
+        elif tc == 1:
             trig.append(1)
-            t_g.append(tr.gamma), t_r.append(tr.rho), t_l.append(tr.lambda_bar)
-            for c in tr.W.channels:
-                w_bits[i, _W_BITS[c]] = True
-            if type(tr.W) is WeightedW:
-                w_bits[i, _W_BITS["mu"]] = True          # |mu_i| always enters
-                t_w.append(tr.W.omega)
+            t_g[-1], t_r[-1], t_l[-1] = tr.gamma, tr.rho, tr.lambda_bar
+            wc = _code(tr.W)
+            if wc in (0, 1):
+                w_code[-1] = wc
+                for c in tr.W.channels:
+                    w_bits[i, _W_BITS[c]] = True
+                if wc == 1:
+                    w_bits[i, _W_BITS["mu"]] = True          # |mu_i| always enters
+                    t_w[-1] = tr.W.omega
             else:
-                t_w.append(math.nan)
+                w_code[-1] = 2
+                pieces.append(piece("w", i, f"{where}: trigger W {getattr(tr.W, '__qualname__', type(tr.W).__name__)}",
+                                    tr.W, layout=playout))
+            if _code(tr.phi) != 0:
+                phi_code[-1] = 1
+                pieces.append(piece("phi", i, f"{where}: trigger phi "
+                                    f"{getattr(tr.phi, '__qualname__', type(tr.phi).__name__)}", tr.phi, layout=playout))
         else:
-            raise NotCompilable(f"{where}: trigger {type(tr).__name__} (with its W and phi) is not compiled; the "
-                                "compiled engine runs TimeTriggered and PaperETM with NormW or WeightedW and "
-                                "TrackingErrorPhi")
+            trig.append(2)
+            pieces.append(piece("gamma", i, f"{where}: trigger {type(tr).__name__}", tr, layout=playout))
         gidx.extend(lay.global_index.tolist())
         g_off.append(len(gidx))
-        for sl, qz, zm in zip(lay.node_slices, spec.quantizers, spec.zooms):
+        for sl, qz, zm, nd in zip(lay.node_slices, spec.quantizers, spec.zooms, net.nodes):
+            from ..quantizers import Zoom
+
+            if type(zm) is not Zoom:
+                raise NotCompilable(f"{where}, node '{nd.name}': zoom {type(zm).__name__} is a Zoom subclass; the "
+                                    "compiled engine runs Zoom's own rule (eq 8 with its floor and zoom-out)")
             nd_lo.append(sl.start)
             nd_hi.append(sl.stop)
             if qz is None:
                 q_kind.append(0), q_n.append(0.0), q_m.append(0.0), mu0.append(0.0)
-            elif type(qz) is UniformQuantizer:
+            elif _code(qz) == 1:
                 q_kind.append(1), q_n.append(qz.error_bound), q_m.append(qz.range), mu0.append(zm.mu0)
             else:
-                raise NotCompilable(f"{where}: quantizer {type(qz).__name__} is not compiled; the compiled engine "
-                                    "runs UniformQuantizer or no quantization")
+                d = sl.stop - sl.start
+                m_, n_, _ = qz.constants(d)
+                q_kind.append(2), q_n.append(float(n_)), q_m.append(float(m_)), mu0.append(zm.mu0)
+                pc_ = piece("quant", len(nd_lo) - 1, f"{where}, node '{nd.name}': quantizer {type(qz).__name__}", qz)
+                pc_.n_state = d                                  # the trial input's length
+                pieces.append(pc_)
             z_om.append(zm.omega), z_min.append(zm.mu_min)
             z_out.append(math.nan if zm.zoom_out is None else zm.zoom_out)
         nd_off.append(len(nd_lo))
@@ -180,16 +257,11 @@ def prepare(model):
         tau0.append(net.tau0)
     p, r, c, ff = sysm.plant, sysm.reference, sysm.controller, sysm.feedforward
     fused = flow_for(model)                  # a registered fused flow map (e.g. the robot arms), by match
-    cache_note = "cached in nqcs.kernels.fast"
     if fused is not None:
-        from ..kernels.generated import flow_kernel
-
-        kern, cache_note = flow_kernel(fused.rhs, fused.signals)
-        if kern is None:
-            kern = _per_process_flow_kernel(fused.rhs, fused.signals)
+        flow = ("fused", fused.rhs, fused.signals)
         P = fused.pack(model)
     elif _is_linear_loop(p, r, c, ff):
-        kern = kernel_linear
+        flow = ("linear",)
         ny, nu = model.n_y, model.n_u
         F = lambda M, rows, cols: np.ascontiguousarray(M, float).reshape(rows, cols)  # noqa: E731
         Nf = np.zeros((nu, r.n_states)) if ff.output is _static_zero else F(ff.output.N, nu, r.n_states)
@@ -211,15 +283,36 @@ def prepare(model):
                  _twin(c.dynamics, c, "controller", "dynamics", c.n_states, 2 * ny, c.n_states),
                  _twin(c.output, c, "controller", "output", c.n_states, 2 * ny, nu)]
         dims = np.array([model.n_p, model.n_r, model.n_c, ny, nu], dtype=np.int64)
-        fns, Q = tuple(fn for fn, _ in twins), tuple(pr for _, pr in twins) + (dims,)
-        from ..kernels.generated import user_kernel
+        flow = ("user", [p.dynamics, p.output, r.dynamics, r.output, ff.output, c.dynamics, c.output],
+                [fn for fn, _ in twins])
+        P = tuple(pr for _, pr in twins) + (dims,)
+    HP = tuple((pc.layout if pc.layout is not None else 0, pc.self_value if pc.self_value is not None else 0)
+               for pc in pieces)
+    S = np.zeros((N, max([1] + [pc.n_state for pc in pieces if pc.role == "select"])))
+    for pc in pieces:
+        if pc.role == "select" and pc.state0 is not None:
+            S[pc.index, :pc.n_state] = pc.state0
+    from ..kernels.generated import build_kernel
 
-        kern, cache_note = user_kernel([f for f in (p.dynamics, p.output, r.dynamics, r.output, ff.output,
-                                                    c.dynamics, c.output)], fns)
-        if kern is None:                    # not importable from another process: compiled in this one
-            kern, P = kernel_generic, (fns, Q)
-        else:
-            P = Q
+    mod, cache_note = build_kernel(flow, pieces)
+    if pieces:
+        mu_all = np.array(mu0, float)
+        for k, pc in enumerate(pieces):
+            if pc.role == "quant":
+                args = (pc.self_value, np.zeros(pc.n_state))
+            elif pc.role == "select":
+                st = {"none": None, "int": 0, "float": 0.0}.get(pc.state)
+                args = (pc.self_value, pc.state0.copy() if pc.state == "array" else st, 0, np.zeros(n_nodes[pc.index]))
+            else:
+                ng = len(pc.layout.global_index)
+                lo, hi = nd_off[pc.index], nd_off[pc.index + 1]
+                z0, mu_i = np.zeros(ng), mu_all[lo:hi].copy()
+                core = {"w": (z0, mu_i, z0, 0, 0, pc.layout), "phi": (z0, pc.layout),
+                        "gamma": (z0, z0, mu_i, z0, 0, pc.layout)}[pc.role]
+                args = core if pc.self_value is None else (pc.self_value,) + core
+            _trial(mod, k, pc, args)
+        _hook_trials(mod, pieces, HP, S, n_nodes)
+    kern = mod.kernel
     I = np.int64  # noqa: E741
     F = np.float64
     packed = dict(
@@ -227,9 +320,9 @@ def prepare(model):
         nd_off=np.array(nd_off, I), q_kind=np.array(q_kind, I), q_n=np.array(q_n, F), q_m=np.array(q_m, F),
         mu0=np.array(mu0, F), z_omega=np.array(z_om, F), z_min=np.array(z_min, F), z_out=np.array(z_out, F),
         proto=np.array(proto, I), trig=np.array(trig, I), t_gamma=np.array(t_g, F), t_rho=np.array(t_r, F),
-        t_lam=np.array(t_l, F), t_omega=np.array(t_w, F), w_bits=w_bits, eta_p=np.array(eta_p, I), eta_r=np.array(eta_r, I),
+        t_lam=np.array(t_l, F), t_omega=np.array(t_w, F), w_code=np.array(w_code, I), w_bits=w_bits,
+        phi_code=np.array(phi_code, I), eta_p=np.array(eta_p, I), eta_r=np.array(eta_r, I),
         eta_off=np.array(eta_off, I), pair_p=np.array(pair_p, I), pair_r=np.array(pair_r, I),
         pair_off=np.array(pair_off, I), tau0=np.array(tau0, F))
-    packed["kernel"] = kern
-    packed["kernel_cache"] = cache_note
+    packed.update(kernel=kern, kernel_cache=cache_note, HP=HP, S=S, pieces=tuple(pc.where for pc in pieces))
     return None, None, P, packed

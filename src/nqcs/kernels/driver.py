@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from .fast import _K_GAMMA, _K_ORDER, _K_SIGNAL
+from .fast import _K_GAMMA, _K_NODE, _K_ORDER, _K_SIGNAL, EVENTS, ROWS, TABLES
 
 __all__ = ["run"]
 
@@ -40,7 +40,7 @@ def run(model, t_final, x0, zhat0, schedules, *, max_step=1e-3, max_norm=1e8, st
              kind=np.empty(n_ev_max, np.int64), node=np.empty(n_ev_max, np.int64),
              transmitted=np.empty(n_ev_max, np.bool_), gamma=np.empty(n_ev_max), saturated=np.empty(n_ev_max, np.bool_))
     underflow = np.full(N, np.nan)
-    info = np.zeros(9)                         # info[7]: set to 1 by the caller to cancel; info[8]: time reached
+    info = np.zeros(10)        # info[7]: set to 1 by the caller to cancel; info[8]: time reached; info[9]: a bad node
     info[4], info[5], info[6] = 2 * model.n_y, model.n_y, model.n_u
     x = np.array(x0, dtype=float)
     zhat = np.array(zhat0, dtype=float)
@@ -64,6 +64,11 @@ def run(model, t_final, x0, zhat0, schedules, *, max_step=1e-3, max_norm=1e8, st
         from ..errors import NQCSError
 
         raise NQCSError("an event preceded the current time: an arrival came after the next sampling instant")
+    if status == _K_NODE:
+        from ..protocols import invalid_node_message
+
+        net = model.nets[int(info[2])].network
+        raise ValueError(invalid_node_message(net.protocol, int(info[9]), len(net.nodes)))
     if status in (_K_SIGNAL, _K_GAMMA):
         from ..compile.evaluate import nonfinite_message
 
@@ -72,8 +77,7 @@ def run(model, t_final, x0, zhat0, schedules, *, max_step=1e-3, max_norm=1e8, st
     rows = {k: v[:n_rows] for k, v in R.items()}
     events = {k: v[:n_ev] for k, v in E.items()}
     return {"arrays": rows, "event_arrays": events, "status": int(status), "x_final": x,
-            "t_end": float(info[0]), "j_end": int(info[1]), "max_eta": float(info[3]) if model.n_p == model.n_r
-            else math.nan, "mu_underflow": [None if math.isnan(u) else float(u) for u in underflow]}
+            "t_end": float(info[0]), "j_end": int(info[1]), "max_eta": float(info[3]), "mu_underflow": [None if math.isnan(u) else float(u) for u in underflow]}
 
 
 #: Runs with more sampling instants than this go to a worker thread (see :func:`_interruptible`).
@@ -122,6 +126,9 @@ def _interruptible(fn, info, *args, progress=None):
 
 def _shape_message(model, which):
     """The error for a user function whose output length changed during a compiled run."""
+    if which == "quantizer":
+        return ("a user quantizer's quantize(z) returned an array of another length than its input during the run; "
+                "the compiled engine stops rather than read past it")
     role, what = which.split()
     sysm = model.system
     obj = getattr(sysm, role)
@@ -135,11 +142,6 @@ def _shape_message(model, which):
 def _call_kernel(pk, P, model, x, zhat, t_final, max_step, max_norm, store_every, mu, times, arrivals, s_off, R, E,
                  underflow, info):
     return pk["kernel"](
-        P, model.n_p, model.n_r, model.mask, x, zhat, float(t_final), float(max_step), float(max_norm),
-        int(store_every), pk["gidx"], pk["g_off"], pk["nd_lo"], pk["nd_hi"], pk["nd_off"], pk["q_kind"], pk["q_n"],
-        pk["q_m"], mu, pk["z_omega"], pk["z_min"], pk["z_out"], pk["proto"], pk["trig"], pk["t_gamma"],
-        pk["t_rho"], pk["t_lam"], pk["t_omega"], pk["w_bits"], pk["eta_p"], pk["eta_r"], pk["eta_off"], pk["pair_p"],
-        pk["pair_r"], pk["pair_off"], pk["tau0"], times, arrivals, s_off,
-        R["t"], R["j"], R["x"], R["zhat"], R["e"], R["z"], R["mu"], R["tau"], R["kappa"], R["b"], R["m"],
-        E["t"], E["j"], E["network"], E["kind"], E["node"], E["transmitted"], E["gamma"], E["saturated"],
-        underflow, info)
+        P, pk["HP"], pk["S"].copy(), model.n_p, model.n_r, model.mask, x, zhat, mu,
+        (float(t_final), float(max_step), float(max_norm), int(store_every)), tuple(pk[k] for k in TABLES),
+        (times, arrivals, s_off), tuple(R[k] for k in ROWS), tuple(E[k] for k in EVENTS), underflow, info)

@@ -4,11 +4,17 @@ Same events in the same order, the same jumps and the same decisions as
 :mod:`nqcs.kernels.reference` (whose docstring states the semantics); the
 kernel is written once against packed arrays and integer codes:
 
-* protocols: 0 Round-Robin, 1 Try-Once-Discard;
-* triggers: 0 time-triggered, 1 the paper's ETM with ``W = NormW(channels)`` or
-  ``WeightedW(omega, channels)``
-  and ``phi = TrackingErrorPhi()``;
-* quantizers: 0 none, 1 :class:`~nqcs.quantizers.UniformQuantizer`.
+* protocols: 0 Round-Robin, 1 Try-Once-Discard, 2 a user protocol (``hsel``);
+* triggers: 0 time-triggered, 1 the paper's ETM (eq 25), 2 a user trigger (``hgam``);
+  the ETM's ``W``: 0 ``NormW(channels)``, 1 ``WeightedW(omega, channels)``, 2 a user W
+  (``hw``); its ``phi``: 0 ``TrackingErrorPhi()``, 1 a user phi (``hphi``);
+* quantizers: 0 none, 1 :class:`~nqcs.quantizers.UniformQuantizer`, 2 a user quantizer (``hq``).
+
+The codes are declared by the components themselves (their ``code`` class attribute,
+:mod:`nqcs.compile.pack`). User pieces enter through five hook functions generated for the
+model (:mod:`nqcs.kernels.generated`), each dispatching on the network (or node) index to the
+user's compiled function, with ``HP`` the per-piece ``(layout, self)`` arguments and ``S`` the
+protocols' state slots; kernels without user pieces get the no-op hooks below.
 
 The closed loop enters through two compiled functions, ``sig(t, x, zhat,
 mask, P, z, cin)`` and ``rhs(t, x, zhat, mask, P, dx, z, cin)``: a registered
@@ -33,16 +39,61 @@ from numba.core.errors import NumbaExperimentalFeatureWarning
 from ..errors import Status
 from . import _nbfuncs as nbf
 
-__all__ = ["kernel_linear", "kernel_generic", "rhs_with", "sig_with"]
+__all__ = ["rhs_with", "sig_with", "TABLES", "ROWS", "EVENTS"]
+
+#: The order of the packed per-network / per-node tables in the kernel's ``tab`` argument
+#: (:func:`nqcs.compile.pack.prepare` fills them by name; the driver passes them in this order).
+TABLES = ("gidx", "g_off", "nd_lo", "nd_hi", "nd_off", "q_kind", "q_n", "q_m", "z_omega", "z_min", "z_out", "proto",
+          "trig", "t_gamma", "t_rho", "t_lam", "t_omega", "w_code", "w_bits", "phi_code", "eta_p", "eta_r", "eta_off",
+          "pair_p", "pair_r", "pair_off", "tau0")
+#: The stored rows (``R``) and the event log (``E``), in the kernel's order.
+ROWS = ("t", "j", "x", "zhat", "e", "z", "mu", "tau", "kappa", "b", "m")
+EVENTS = ("t", "j", "network", "kind", "node", "transmitted", "gamma", "saturated")
 
 warnings.filterwarnings("ignore", category=NumbaExperimentalFeatureWarning)
 
 _TINY = np.finfo(float).tiny
 # what the kernel returns (the front door turns 1 into result.status, the others into errors)
 # the kernel's return codes: nqcs.errors.Status, as plain integers for numba
-_K_OK, _K_DIVERGED, _K_ORDER, _K_SIGNAL, _K_GAMMA, _K_CANCEL = (
+_K_OK, _K_DIVERGED, _K_ORDER, _K_SIGNAL, _K_GAMMA, _K_CANCEL, _K_NODE = (
     int(Status.SUCCESS), int(Status.DIVERGED), int(Status.EVENT_ORDER), int(Status.NONFINITE_SIGNAL),
-    int(Status.NONFINITE_GAMMA), int(Status.CANCELLED))
+    int(Status.NONFINITE_GAMMA), int(Status.CANCELLED), int(Status.INVALID_NODE))
+
+
+# -- the no-op hooks of kernels without user pieces ------------------------------------------------------------
+# (cached: an index entry typed on a user piece's fields names its class, which nqcs.compile.pieces rebuilds by name)
+@njit(cache=True)
+def no_w(i, e, mu, m, kappa, HP):
+    return 0.0
+
+
+@njit(cache=True)
+def no_phi(i, z, HP):
+    return 0.0
+
+
+@njit(cache=True)
+def no_gamma(i, z, e, mu, m, kappa, HP):
+    return 0.0
+
+
+@njit(cache=True)
+def no_select(i, S, kappa, errs, HP):
+    return 0
+
+
+@njit(cache=True)
+def no_quant(nd, v, HP):
+    return v
+
+
+@njit(cache=True)
+def as_f64(a):
+    """A user quantizer's answer as a new float64 array (ints and views welcome)."""
+    out = np.empty(a.size)
+    for k in range(a.size):
+        out[k] = a[k]
+    return out
 
 
 @njit(cache=True, inline="always")
@@ -86,6 +137,36 @@ def _quantize(kind, n_err, rng_m, mu, z, lo, hi, out):
         if math.isfinite(rng_m):
             q = min(max(q, -levels), levels)
         out[k] = mu * (q * step) if math.isfinite(q) else z[k]   # beyond the float range: step negligible
+    return sat
+
+
+@njit(inline="always")
+def _quantize_user(hq, nd, rng_m, mu, z, lo, hi, out, HP):
+    """``mu qbar(z / mu)`` with a user quantizer (``hq``), the rules of :func:`nqcs.quantizers.zoom_quantize`."""
+    if mu < _TINY:
+        for k in range(lo, hi):
+            out[k] = z[k]
+        return False
+    s2 = 0.0
+    for k in range(lo, hi):
+        s2 += z[k] * z[k]
+    sat = math.sqrt(s2) > rng_m * mu
+    v = np.empty(hi - lo)
+    finite = True
+    for k in range(lo, hi):
+        v[k - lo] = z[k] / mu
+        if not math.isfinite(v[k - lo]):
+            finite = False
+    if not finite:
+        for k in range(lo, hi):
+            out[k] = z[k]
+        return sat
+    q = hq(nd, v, HP)
+    if q.size != hi - lo:
+        raise ValueError("nqcs-shape: quantizer")
+    for k in range(lo, hi):
+        o = mu * q[k - lo]
+        out[k] = o if math.isfinite(o) else z[k]
     return sat
 
 
@@ -175,19 +256,6 @@ def rhs_with(pf, ph, rf, rh, fh, cf, ch, t, x, zhat, mask, Q, dx, z, cin):
         dx[n_p + n_r + k] = fc[k]
 
 
-# the per-process generic family: P = (the seven functions, Q)
-@njit(inline="always")
-def generic_signals(t, x, zhat, mask, P, z, cin):
-    F = P[0]
-    sig_with(F[1], F[3], F[4], F[6], t, x, zhat, mask, P[1], z, cin)
-
-
-@njit(inline="always")
-def generic_rhs(t, x, zhat, mask, P, dx, z, cin):
-    F = P[0]
-    rhs_with(F[0], F[1], F[2], F[3], F[4], F[5], F[6], t, x, zhat, mask, P[1], dx, z, cin)
-
-
 # ---------------------------------------------------------------------------------------------
 
 @njit(inline="always")
@@ -217,17 +285,21 @@ def rk4(rhs, sig, P, mask, t0, t1, x, zhat, max_step, max_norm, k1, k2, k3, k4, 
 
 
 @njit
-def _kernel_body(rhs, sig, P, n_p, n_r, mask, x, zhat, t_final, max_step, max_norm, store_every,
-           gidx, g_off, nd_lo, nd_hi, nd_off, q_kind, q_n, q_m, mu, z_omega, z_min, z_out,
-           proto, trig, t_gamma, t_rho, t_lam, t_omega, w_bits, eta_p, eta_r, eta_off, pair_p, pair_r, pair_off,
-           tau0, times, arrivals, s_off,
-           R_t, R_j, R_x, R_zh, R_e, R_z, R_mu, R_tau, R_kap, R_b, R_m,
-           E_t, E_j, E_net, E_kind, E_node, E_tx, E_gam, E_sat, underflow, info):
+def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x, zhat, mu, opts, tab, sched, R, E,
+                 underflow, info):
     """The hybrid loop of eq (13); fills the row and event buffers; returns ``(n_rows, n_events, status)``.
 
-    ``info`` holds ``(-, -, -, -, 2 n_y, n_y, n_u)`` on entry and receives ``t, j`` and
-    ``max |eta|`` in entries 0, 1 and 3.
+    ``opts = (t_final, max_step, max_norm, store_every)``; ``tab``: the tables named in :data:`TABLES`;
+    ``sched = (sampling instants, arrival instants, offsets per network)``; ``R`` and ``E``: the buffers
+    named in :data:`ROWS` and :data:`EVENTS`. ``info`` holds ``(-, -, -, -, 2 n_y, n_y, n_u)`` on entry
+    and receives ``t, j`` and ``max |eta|`` in entries 0, 1 and 3 (the network of an error in 2).
     """
+    t_final, max_step, max_norm, store_every = opts
+    (gidx, g_off, nd_lo, nd_hi, nd_off, q_kind, q_n, q_m, z_omega, z_min, z_out, proto, trig, t_gamma, t_rho, t_lam,
+     t_omega, w_code, w_bits, phi_code, eta_p, eta_r, eta_off, pair_p, pair_r, pair_off, tau0) = tab
+    times, arrivals, s_off = sched
+    R_t, R_j, R_x, R_zh, R_e, R_z, R_mu, R_tau, R_kap, R_b, R_m = R
+    E_t, E_j, E_net, E_kind, E_node, E_tx, E_gam, E_sat = E
     N = g_off.size - 1
     nx = x.size
     nz = zhat.size
@@ -251,6 +323,7 @@ def _kernel_body(rhs, sig, P, n_p, n_r, mask, x, zhat, t_final, max_step, max_no
     ei = np.empty(nz)
     zi = np.empty(nz)
     pay_loc = np.empty(nz)
+    empty0 = np.empty(0)
     t = 0.0
     j = 0
     n_rows = 0
@@ -259,7 +332,8 @@ def _kernel_body(rhs, sig, P, n_p, n_r, mask, x, zhat, t_final, max_step, max_no
     last_kept = False
     max_eta = 0.0
     status = 0
-    track = n_p == n_r
+    track = n_p == n_r                 # |x_p - x_r|; else |y_p - y_r| (SimulationResult.eta)
+    n_y = int(info[5])
 
     # a point is stored at the start, after every flow and after every jump (three call sites);
     # z is recomputed only when (t, x, zhat) changed since the last time (z_ok). The three sites
@@ -283,12 +357,19 @@ def _kernel_body(rhs, sig, P, n_p, n_r, mask, x, zhat, t_final, max_step, max_no
     z_ok = True
     for i in range(N):
         taus[i] = tau0[i] + t
+    s2 = 0.0
     if track:
-        s2 = 0.0
         for k in range(n_p):
             dlt = x[k] - x[n_p + k]
             s2 += dlt * dlt
-        max_eta = max(max_eta, math.sqrt(s2))
+    else:                                 # y_p - y_r where the states differ
+        if not z_ok:
+            sig(t, x, zhat, mask, P, z, cin)
+            z_ok = True
+        for k in range(n_y):
+            dlt = z[k] - z[n_y + k]
+            s2 += dlt * dlt
+    max_eta = max(max_eta, math.sqrt(s2))
     _store(n_rows, t, j, x, zhat, z, mask, mu, taus, kap, bb, m_all, R_t, R_j, R_x, R_zh, R_e, R_z, R_mu,
            R_tau, R_kap, R_b, R_m)
     n_rows += 1
@@ -325,12 +406,19 @@ def _kernel_body(rhs, sig, P, n_p, n_r, mask, x, zhat, t_final, max_step, max_no
             # store after the flow
             for i in range(N):
                 taus[i] = (tau0[i] + t) if math.isnan(tlast[i]) else t - tlast[i]
+            s2 = 0.0
             if track:
-                s2 = 0.0
                 for k in range(n_p):
                     dlt = x[k] - x[n_p + k]
                     s2 += dlt * dlt
-                max_eta = max(max_eta, math.sqrt(s2))
+            else:                                 # y_p - y_r where the states differ
+                if not z_ok:
+                    sig(t, x, zhat, mask, P, z, cin)
+                    z_ok = True
+                for k in range(n_y):
+                    dlt = z[k] - z[n_y + k]
+                    s2 += dlt * dlt
+            max_eta = max(max_eta, math.sqrt(s2))
             keep = store_every > 0 and calls % store_every == 0
             calls += 1
             last_kept = keep
@@ -366,9 +454,10 @@ def _kernel_body(rhs, sig, P, n_p, n_r, mask, x, zhat, t_final, max_step, max_no
                 info[2] = i
                 break
             # ---- G_1i: protocol, trigger, quantization, stored update ------------------------
+            ng = g1 - g0
             if proto[i] == 0:
                 node = kap[i] % (n1 - n0)
-            else:
+            elif proto[i] == 1:
                 node = 0
                 best = -1.0
                 for l in range(n1 - n0):
@@ -379,8 +468,44 @@ def _kernel_body(rhs, sig, P, n_p, n_r, mask, x, zhat, t_final, max_step, max_no
                     if nrm > best:
                         best = nrm
                         node = l
+            else:                                  # a user protocol, given |e^i_k| per node
+                errs = np.empty(n1 - n0)
+                for l in range(n1 - n0):
+                    s2 = 0.0
+                    for q in range(nd_lo[n0 + l], nd_hi[n0 + l]):
+                        s2 += ei[q] * ei[q]
+                    errs[l] = math.sqrt(s2)
+                node = hsel(i, S, kap[i], errs, HP)
+                if node < 0 or node >= n1 - n0:
+                    status = _K_NODE
+                    info[2] = i
+                    info[9] = node
+                    break
+            if trig[i] == 2 or (trig[i] == 1 and (w_code[i] == 2 or phi_code[i] == 1)):
+                z_loc = zi[:ng].copy()             # the network-local arguments of a user piece
+                e_loc = ei[:ng].copy()
+                mu_loc = mu[n0:n1].copy()
+                m_loc = np.empty(ng)
+                for q in range(ng):
+                    m_loc[q] = m_all[gidx[g0 + q]]
+            else:
+                z_loc = e_loc = mu_loc = m_loc = empty0
             if trig[i] == 0:
                 gamma = math.inf
+            elif trig[i] == 2:
+                gamma = hgam(i, z_loc, e_loc, mu_loc, m_loc, kap[i], HP)
+            elif w_code[i] == 2:
+                w = hw(i, e_loc, mu_loc, m_loc, kap[i], HP)
+                if phi_code[i] == 1:
+                    ph = hphi(i, z_loc, HP)
+                else:
+                    ph = 0.0
+                    for q in range(pair_off[i], pair_off[i + 1]):
+                        dv = zi[pair_p[q]] - zi[pair_r[q]]
+                        ph += dv * dv
+                gamma = t_gamma[i] * w * w - t_rho[i] * t_lam[i] * ph
+                if not (math.isfinite(w) and math.isfinite(ph)):
+                    gamma = math.nan             # PaperETM.evaluate: a non-finite W or phi decides nothing
             else:
                 w2 = 0.0                   # the squared norm of the selected errors
                 if w_bits[i, 0]:
@@ -401,22 +526,31 @@ def _kernel_body(rhs, sig, P, n_p, n_r, mask, x, zhat, t_final, max_step, max_no
                 if w_bits[i, 5]:
                     for l in range(n1 - n0):
                         mu2 += mu[n0 + l] * mu[n0 + l]
-                if math.isnan(t_omega[i]):
+                if w_code[i] == 0:
                     w = math.sqrt(w2 + mu2)                             # NormW
                 else:
                     w = t_omega[i] * math.sqrt(w2) + math.sqrt(mu2)     # WeightedW: omega |e_sel| + |mu|
-                ph = 0.0
-                for q in range(pair_off[i], pair_off[i + 1]):
-                    dv = zi[pair_p[q]] - zi[pair_r[q]]
-                    ph += dv * dv
+                if phi_code[i] == 1:
+                    ph = hphi(i, z_loc, HP)
+                else:
+                    ph = 0.0
+                    for q in range(pair_off[i], pair_off[i + 1]):
+                        dv = zi[pair_p[q]] - zi[pair_r[q]]
+                        ph += dv * dv
                 gamma = t_gamma[i] * w * w - t_rho[i] * t_lam[i] * ph
+                if not (math.isfinite(w) and math.isfinite(ph)):
+                    gamma = math.nan
             if math.isnan(gamma):                  # the trigger cannot decide: an error, not "do not send"
                 status = _K_GAMMA
                 info[2] = i
                 break
             tx = gamma >= 0.0
             lo, hi = nd_lo[n0 + node], nd_hi[n0 + node]
-            sat = _quantize(q_kind[n0 + node], q_n[n0 + node], q_m[n0 + node], mu[n0 + node], zi, lo, hi, pay_loc)
+            if q_kind[n0 + node] == 2:
+                sat = _quantize_user(hq, n0 + node, q_m[n0 + node], mu[n0 + node], zi, lo, hi, pay_loc, HP)
+            else:
+                sat = _quantize(q_kind[n0 + node], q_n[n0 + node], q_m[n0 + node], mu[n0 + node], zi, lo, hi,
+                                pay_loc)
             if tx:
                 for q in range(g1 - g0):
                     m_all[gidx[g0 + q]] = 0.0
@@ -473,12 +607,19 @@ def _kernel_body(rhs, sig, P, n_p, n_r, mask, x, zhat, t_final, max_step, max_no
         # store after the jump
         for ii in range(N):
             taus[ii] = (tau0[ii] + t) if math.isnan(tlast[ii]) else t - tlast[ii]
+        s2 = 0.0
         if track:
-            s2 = 0.0
             for k in range(n_p):
                 dlt = x[k] - x[n_p + k]
                 s2 += dlt * dlt
-            max_eta = max(max_eta, math.sqrt(s2))
+        else:                                 # y_p - y_r where the states differ
+            if not z_ok:
+                sig(t, x, zhat, mask, P, z, cin)
+                z_ok = True
+            for k in range(n_y):
+                dlt = z[k] - z[n_y + k]
+                s2 += dlt * dlt
+        max_eta = max(max_eta, math.sqrt(s2))
         keep = store_every > 0 and calls % store_every == 0
         calls += 1
         last_kept = keep
@@ -501,37 +642,3 @@ def _kernel_body(rhs, sig, P, n_p, n_r, mask, x, zhat, t_final, max_step, max_no
     info[1] = j
     info[3] = max_eta
     return n_rows, n_ev, status
-
-
-
-
-
-
-# Each family of closed loops gets its own compiled kernel. The built-in families take only arrays
-# and are cached on disk; a kernel that takes compiled functions as arguments is not cacheable across
-# processes (numba keys the cache on the function objects), and one specialised on user functions must
-# not be cached (an index naming a user's module breaks every process that cannot import it), so the
-# generic family is compiled once per process.
-@njit(cache=True, nogil=True)
-def kernel_linear(P, *args):
-    return _kernel_body(nbf.linear_rhs, nbf.linear_signals, P, *args)
-
-
-@njit(nogil=True)
-def kernel_generic(P, *args):
-    return _kernel_body(generic_rhs, generic_signals, P, *args)
-
-
-_FLOW_KERNELS: dict = {}
-
-
-def _per_process_flow_kernel(rhs, sig):
-    """A kernel for a registered flow map whose functions cannot be reached by name (compiled once per process)."""
-    if (rhs, sig) not in _FLOW_KERNELS:
-        @njit(nogil=True)
-        def kernel(P, *args):
-            return _kernel_body(rhs, sig, P, *args)
-
-        _FLOW_KERNELS[(rhs, sig)] = kernel
-    return _FLOW_KERNELS[(rhs, sig)]
-

@@ -123,7 +123,10 @@ def run(model, t_final, x0, zhat0, schedules, *, method="rk4", max_step=1e-3, rt
     def store(t, j, force=False):
         if track:
             d = x[:model.n_p] - x[model.n_p:model.n_p + model.n_r]
-            calls[2] = max(calls[2], math.sqrt(float(d @ d)))
+        else:                            # the states differ: y_p - y_r (SimulationResult.eta), at every point
+            zz, _ = signals(model, t, x, zhat)
+            d = zz[:model.n_y] - zz[model.n_y:2 * model.n_y]
+        calls[2] = max(calls[2], math.sqrt(float(d @ d)))
         keep = force or (calls[0] == 0) or (store_every > 0 and calls[0] % store_every == 0)
         calls[0] += 1
         calls[1] = keep
@@ -177,7 +180,7 @@ def run(model, t_final, x0, zhat0, schedules, *, method="rk4", max_step=1e-3, rt
         progress(t)
     return {
         "rows": rows, "events": ev, "status": status, "message": message,
-        "mu_underflow": [n.underflow_t for n in nets], "max_eta": calls[2] if track else math.nan,
+        "mu_underflow": [n.underflow_t for n in nets], "max_eta": calls[2],
     }
 
 

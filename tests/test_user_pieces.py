@@ -1,0 +1,189 @@
+"""User pieces (W, phi, triggers, protocols with state, quantizers) in the compiled engine.
+
+Each is checked against an independent answer (a built-in piece with the same rule, or the rule
+itself read off the event log), and against the reference engine. The pieces live in
+tests/user_pieces.py, written as a user would.
+"""
+import math
+import os
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+import nqcs
+import user_pieces as U
+from helpers import assert_same, e_before_jumps, linear_loop
+
+KW = dict(xp0=[1.0, -0.5], xr0=[0.0, 0.0])
+
+
+def both(sysm, t=2.0, **kw):
+    kw = {**KW, **kw}
+    fast = nqcs.simulate(sysm, t, engine="fast", **kw)
+    ref = nqcs.simulate(sysm, t, engine="reference", **kw)
+    assert fast.meta["engine"] == "fast", fast.meta["engine_info"]
+    assert_same(fast, ref)
+    return fast
+
+
+def test_a_user_w_equal_to_weighted_w_gives_its_event_log():
+    """The example's W as a plain function: the same decisions as the built-in WeightedW(0.1)."""
+    etm = dict(gamma=10.0, rho=0.1, lambda_bar=0.5)
+    user = both(linear_loop(trigger=nqcs.PaperETM(W=U.example_w, **etm)))
+    builtin = both(linear_loop(trigger=nqcs.PaperETM(W=nqcs.WeightedW(0.1), **etm)))
+    samples = user.event_kind == 0
+    assert 0 < (user.event_transmitted & samples).sum() < samples.sum()      # the ETM skips some samples
+    for k in ("event_t", "event_node", "event_transmitted"):
+        assert np.array_equal(getattr(user, k), getattr(builtin, k)), k
+    assert np.allclose(user.event_gamma, builtin.event_gamma, rtol=1e-12, equal_nan=True)
+    assert user.meta["engine_info"]["kernel_cache"].startswith("cached")
+
+
+def test_a_user_phi_equal_to_the_tracking_phi():
+    etm = dict(gamma=10.0, rho=0.1, lambda_bar=0.5, W=nqcs.WeightedW(0.1))
+    user = both(linear_loop(trigger=nqcs.PaperETM(phi=U.tracking_phi, **etm)))
+    builtin = both(linear_loop(trigger=nqcs.PaperETM(**etm)))
+    assert np.array_equal(user.event_transmitted, builtin.event_transmitted)
+    assert np.allclose(user.event_gamma, builtin.event_gamma, rtol=1e-12, equal_nan=True)
+
+
+def test_a_user_trigger_transmits_iff_its_own_rule_holds():
+    thr = 0.02
+    res = both(linear_loop(trigger=U.EnergyTrigger(thr)))
+    samples = res.event_kind == 0
+    e = e_before_jumps(res)[samples]
+    net = res.event_network[samples]
+    # the network's local error is its own entries of e (one network: every networked entry)
+    lay = linear_loop(trigger=U.EnergyTrigger(thr)).layouts[0]
+    energy = np.sum(e[:, lay.global_index] ** 2, axis=1)
+    assert np.all(net == 0)
+    assert np.allclose(res.event_gamma[samples], energy - thr, atol=1e-12)
+    assert np.array_equal(res.event_transmitted[samples], energy - thr >= 0)
+    assert 0 < (res.event_transmitted & samples).sum() < samples.sum()
+
+
+def test_a_user_protocol_with_an_int_state_picks_by_sample_count():
+    res = both(linear_loop(protocol=U.SampleCycle()))
+    nodes = res.event_node[res.event_kind == 0]
+    assert np.array_equal(nodes, np.arange(nodes.size) % 3)
+
+
+def test_a_user_protocol_with_an_array_state():
+    res = both(linear_loop(protocol=U.LeastRecent(), trigger=U.EnergyTrigger(0.01)))
+    nodes = res.event_node[res.event_kind == 0]
+    assert np.array_equal(nodes, np.arange(nodes.size) % 3)       # least recently chosen: a fair cycle
+
+
+def test_a_wrong_round_robin_is_caught_against_the_rule():
+    """The conformance rule for Round-Robin fails for a protocol that always answers node 0."""
+    bad = both(linear_loop(protocol=U.AlwaysFirst()))
+    rr = both(linear_loop(protocol="round-robin"))
+    tx = rr.event_transmitted & (rr.event_kind == 0)
+    assert np.array_equal(rr.event_node[tx], np.arange(tx.sum()) % 3)
+    assert not np.array_equal(bad.event_node[bad.event_transmitted & (bad.event_kind == 0)],
+                              np.arange(tx.sum()) % 3)
+
+
+def test_a_user_quantizer_sends_its_own_levels():
+    zoom = nqcs.Zoom(mu0=1.0, omega=0.995)
+    res = both(linear_loop(quantizer=U.GridQuantizer(0.05), zoom=zoom, trigger="time"))
+    # the held value of every networked entry is mu * (a multiple of 0.05) at the mu of its sample
+    arrivals = np.flatnonzero((res.event_kind == 1) & res.event_transmitted)
+    assert arrivals.size > 10
+    sysm = linear_loop(quantizer=U.GridQuantizer(0.05), zoom=zoom)
+    lay = sysm.layouts[0]
+    mu_before = 1.0 * 0.995 ** np.arange(arrivals.size)            # one arrival per sample, in order
+    for k, a in enumerate(arrivals[:50]):
+        row = np.flatnonzero(res.j == res.event_j[a])[-1]
+        sl = lay.node_slices[res.event_node[a]]
+        held = res.zhat[row, lay.global_index[sl]]
+        lev = held / (mu_before[k] * 0.05)
+        assert np.allclose(lev, np.round(lev), atol=1e-9), (k, lev)
+
+
+@pytest.mark.parametrize("engine", ["fast", "reference"])
+def test_a_user_protocol_answering_an_invalid_node_is_an_error(engine):
+    with pytest.raises(ValueError, match=r"protocol OutOfRange: select returned node 3; expected an integer in 0\.\.2"):
+        nqcs.simulate(linear_loop(protocol=U.OutOfRange()), 0.5, engine=engine, **KW)
+
+
+@pytest.mark.parametrize("engine", ["fast", "reference"])
+def test_a_user_w_returning_nan_is_an_error_naming_the_network(engine):
+    with pytest.raises(ValueError, match=r"network 'net': trigger PaperETM returned Gamma = NaN at the sampling instant t=0.15"):
+        nqcs.simulate(linear_loop(trigger=nqcs.PaperETM(gamma=1.0, rho=0.5, lambda_bar=0.5, W=U.nan_w)), 2.0,
+                      engine=engine, **KW)
+
+
+@pytest.mark.parametrize("engine", ["fast", "reference"])
+def test_a_user_w_that_raises_reaches_the_caller_with_its_message(engine):
+    with pytest.raises(ValueError, match="my W refuses kappa >= 1"):
+        nqcs.simulate(linear_loop(trigger=nqcs.PaperETM(gamma=1.0, rho=0.5, lambda_bar=0.5, W=U.raising_w)), 2.0,
+                      engine=engine, **KW)
+
+
+@pytest.mark.parametrize("engine", ["fast", "reference"])
+def test_an_infinite_phi_is_an_error_not_a_silent_never(engine):
+    with pytest.raises(ValueError, match=r"Gamma = NaN .*its W or phi is not finite"):
+        nqcs.simulate(linear_loop(trigger=nqcs.PaperETM(gamma=1.0, rho=0.5, lambda_bar=0.5, phi=U.inf_phi)), 1.0,
+                      engine=engine, **KW)
+
+
+def test_a_zoom_subclass_falls_back_and_its_rule_is_used():
+    sysm = linear_loop(quantizer=nqcs.UniformQuantizer(0.05), zoom=U.SlowZoom(mu0=1.0))
+    with pytest.warns(nqcs.FallbackWarning, match=r"zoom SlowZoom is a Zoom subclass"):
+        r = nqcs.simulate(sysm, 0.3, engine="fast", **KW)
+    assert r.meta["engine"] == "reference"
+    assert r.mu[-1, 0] == pytest.approx(0.5 ** ((r.event_kind == 1) & (r.event_network == 0)).sum())
+
+
+def test_a_user_w_returning_an_array_falls_back_with_the_reason():
+    sysm = linear_loop(trigger=nqcs.PaperETM(gamma=1.0, rho=0.5, lambda_bar=0.5, W=U.array_w))
+    with pytest.warns(nqcs.FallbackWarning, match=r"network 'net': trigger W array_w: array_w returns ndarray; it "
+                                                  r"must return one number"):
+        with pytest.raises(TypeError, match=r"(?s)trigger PaperETM returned array\(.*evaluate must return one number"):
+            nqcs.simulate(sysm, 0.3, **KW)           # the reference engine then names the fault at the first sample
+
+
+def test_a_lambda_w_runs_compiled_in_this_process_only():
+    w = lambda e, mu, m, kappa, b, layout: np.sqrt(np.sum(e * e)) + 0.1  # noqa: E731
+    res = both(linear_loop(trigger=nqcs.PaperETM(gamma=1.0, rho=0.5, lambda_bar=0.5, W=w)), 1.0)
+    assert "per process" in res.meta["engine_info"]["kernel_cache"]
+
+
+# -- conformance over user pieces: one structure (one kernel), random parameters ----------------------------
+N_EXAMPLES = int(os.environ.get("NQCS_CONFORMANCE_EXAMPLES", "60")) // 3
+
+finite = dict(allow_nan=False, allow_infinity=False)
+
+
+def _user_model(thr, step, omega, gamma, rho, T, Delta, timing, eps, mu0, amp):
+    common = dict(T=T, Delta=Delta, eps=eps, timing=timing)
+    zoom = nqcs.Zoom(mu0=mu0, omega=omega)
+    sensors = nqcs.Network("sensors", [nqcs.Node("y1", ("yp[0]", "yr[0]"), U.GridQuantizer(step), zoom),
+                                       nqcs.Node("y2", ("yp[1]", "yr[1]"), U.GridQuantizer(step), zoom)],
+                           protocol=U.LeastRecent(),
+                           trigger=nqcs.PaperETM(gamma=gamma, rho=rho, lambda_bar=0.5, W=U.example_w,
+                                                 phi=U.tracking_phi), **common)
+    actuators = nqcs.Network("actuators", [nqcs.Node("u", ("uc[0]", "uf[0]"))], protocol=U.SampleCycle(),
+                             trigger=U.EnergyTrigger(thr), **common)
+    base = linear_loop(amp=amp)
+    return nqcs.NetworkedSystem(plant=base.plant, controller=base.controller, networks=[sensors, actuators],
+                                feedforward=base.feedforward)
+
+
+@settings(max_examples=N_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(thr=st.floats(0.0, 0.2, **finite), step=st.floats(0.005, 0.3, **finite),
+       omega=st.sampled_from([1.0, 0.99, 0.5]), gamma=st.floats(0.1, 5.0, **finite), rho=st.floats(0.0, 3.0, **finite),
+       T=st.sampled_from([0.02, 0.05, 0.1]), dfrac=st.sampled_from([0.0, 0.5, 1.0]),
+       timing=st.sampled_from(["constant", "uniform"]), mu0=st.floats(0.1, 3.0, **finite),
+       amp=st.floats(0.0, 2.0, **finite), seed=st.integers(0, 2**31 - 1),
+       x0=st.lists(st.floats(-2.0, 2.0, **finite), min_size=2, max_size=2))
+def test_user_pieces_run_identically_in_both_engines(thr, step, omega, gamma, rho, T, dfrac, timing, mu0, amp, seed,
+                                                     x0):
+    sysm = _user_model(thr, step, omega, gamma, rho, T, dfrac * T, timing, 0.5 * T if timing == "uniform" else None,
+                       mu0, amp)
+    kw = dict(xp0=x0, xr0=[0.0, 0.0], seed=seed)
+    fast = nqcs.simulate(sysm, 1.5, engine="fast", **kw)
+    assert fast.meta["engine"] == "fast"
+    assert_same(fast, nqcs.simulate(sysm, 1.5, engine="reference", **kw))
