@@ -120,6 +120,13 @@ def test_reproduce_cli_writes_every_artifact(tmp_path):
     assert table["cases"][0]["networks"][1]["final_tracking_error"] == pytest.approx(
         float(np.linalg.norm(saved.eta[-1, 2:])))
     report = (out / "report.md").read_text()
+    md = (out / "table1.md").read_text()
+    for doc in (md, report):       # the markdown Table 1 shows each network's final |eta_i| from the results
+        assert "final abs(eta_i), example-text" in doc
+        for c in table["cases"]:
+            for n in c["networks"]:
+                assert any(ln.startswith(f"| {c['id']} | {n['name']} |") and
+                           f"| {n['final_tracking_error']:.4g} |" in ln for ln in doc.splitlines())
     assert "fig1_rr.png" in report and "Deviations" in report and "887" in report
     assert "## Claims" in report and "rho_sweep.png" in report and "## Diagnostics" in report
     assert "## Theorem 1" in report and "tradeoff.png" in report and "Empirical MASP" in report

@@ -186,17 +186,20 @@ def _sweep_figure(path, sweep, tt_fraction=1.0):
 
 # -- tables ------------------------------------------------------------------------------------
 def _md_table(by_reading, paper):
-    """Table 1 with one transmissions column per reading, beside the paper's."""
+    """Table 1 with one transmissions column per reading, beside the paper's, then each network's
+    |eta_i| per reading: the final value and the largest over the last 5 s."""
     rds = list(by_reading)
     head = ("| case | network | samples | " + " | ".join(f"transmissions, {r}" for r in rds) +
-            " | transmissions (paper) | " + " | ".join(f"max abs(eta_i) last 5 s, {r}" for r in rds) + " |")
-    out = [head, "|" + "---|" * (4 + 2 * len(rds))]
+            " | transmissions (paper) | " + " | ".join(f"final abs(eta_i), {r}" for r in rds) + " | " +
+            " | ".join(f"max abs(eta_i) last 5 s, {r}" for r in rds) + " |")
+    out = [head, "|" + "---|" * (4 + 3 * len(rds))]
     for k, cid in enumerate(CASE_IDS):
         key = cid if cid.endswith("event") else "time"
         rows = [by_reading[r][k] for r in rds]
         for i, n in enumerate(rows[0]["networks"]):
             cells = [cid, n["name"], str(n["samples"])] + [str(r["networks"][i]["transmissions"]) for r in rows]
             cells.append(str(paper[key][i]))
+            cells += [f"{r['networks'][i]['final_tracking_error']:.4g}" for r in rows]
             cells += [f"{r['networks'][i]['max_tracking_error_last_5s']:.4g}" for r in rows]
             out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out)
