@@ -152,8 +152,11 @@ def test_reproduce_cli_writes_every_artifact(tmp_path):
     assert not by[("round-robin", "arm2")]["valid_input"] and "phi0_0=0.8816" in by[("round-robin", "arm2")][
         "input_error"]
     checks = json.loads((out / "design_checks.json").read_text())
+    # only the example-text W has an admissible lambda_i, so only it is checked at certified bounds
     assert [(c["protocol"], c["w_reading"], len(c["runs"])) for c in checks["checks"]] == [
-        ("try-once-discard", "example-text", 4), ("try-once-discard", "eq-33", 4)]
+        ("try-once-discard", "example-text", 4)]
+    assert [n["w_reading"] for n in checks["not_certified"]] == ["eq-33"]
+    assert all(m["by_reading"]["eq-33"]["certified"] is False for m in mm)
     for emp in checks["empirical_masp"]:
         assert emp["scale"] is None or emp["scale"] >= 1.0
     for f in ("tradeoff.png", "empirical_masp.png", "tradeoff.json"):

@@ -42,3 +42,77 @@ def test_table1_markdown_shows_the_final_and_the_largest_error_per_network():
                 assert cells[head.index(f"final abs(eta_i), {rd}")] == f"{n['final_tracking_error']:.4g}"
                 assert cells[head.index(f"max abs(eta_i) last 5 s, {rd}")] == \
                     f"{n['max_tracking_error_last_5s']:.4g}"
+
+
+# -- certificates: only a reading of W with an admissible lambda_i has one ------------------------
+def test_eq33_has_no_admissible_lambda_and_example_text_has_sqrt_two_thirds():
+    from nqcs.examples import robot_arms as ra
+
+    ex, eq = ra.w_reading_lambda("example-text"), ra.w_reading_lambda("eq-33")
+    assert ex["admissible"] and ex["lambda"] == pytest.approx((2 / 3) ** 0.5) and ex["reason"] is None
+    assert ex["lambda"] == ra.arm_constants("tod", 0)["lambda"]          # the constants' lambda is this one
+    assert not eq["admissible"] and eq["lambda"] == pytest.approx(1.4) and eq["omega"] == 1.0
+    assert eq["reason"] == "not certified (no admissible lambda under eq-33, paper-notes 21)"
+    with pytest.raises(ValueError, match="w_reading='eq-34'"):
+        ra.w_reading_lambda("eq-34")
+
+
+def _emp(proto, rd, T_base, Delta, scale, reason=None):
+    T = None if scale is None else [scale * t for t in T_base]
+    pts = [{"T": [t for t in T_base], "max_tracking_error_last_window": 0.1}]
+    return {"protocol": proto, "w_reading": rd, "T_base": list(T_base), "Delta": Delta, "track_tol": 1.0,
+            "window": 5.0, "horizon": 15.0, "points": pts, "scale": scale, "T": T, "reason": reason}
+
+
+def test_certificate_and_conservatism_only_under_a_reading_with_admissible_lambda(tmp_path):
+    import json
+
+    from nqcs.design import report as dr
+
+    design = dr.compute(0.5)
+    tod = [e for e in design["masp_mad"] if e["protocol"] == "try-once-discard"]
+    for e in design["masp_mad"]:
+        b = e["by_reading"]
+        assert not b["eq-33"]["certified"] and b["eq-33"]["T"] is None and b["eq-33"]["Delta"] is None
+        assert b["eq-33"]["reason"] == "not certified (no admissible lambda under eq-33, paper-notes 21)"
+        assert b["example-text"]["certified"] == bool(e["computed"] and e["computed"]["certified"])
+    assert all(e["by_reading"]["example-text"]["T"] == e["computed"]["T"] for e in tod)
+    cert_T = tuple(e["computed"]["T"] for e in tod)
+
+    opts = rp.ReproduceOptions()
+    plan = dr.check_plan(design, opts, ("example-text", "eq-33"))
+    assert {c["w_reading"] for c in plan["checks"]} == {"example-text"}     # no checks at bounds eq-33 lacks
+    assert all(c["protocol"] == "tod" for c in plan["checks"])
+    # eq-33's empirical MASP is still searched (from the example-text certificate's T_i, a starting point)
+    assert plan["empirical"][("try-once-discard", "eq-33")]["T_base"] == cert_T
+    assert plan["empirical"][("round-robin", "eq-33")]["T_base"] == (0.01, 0.01)
+
+    emp = {("try-once-discard", "example-text"): _emp("tod", "example-text", cert_T, cert_T, 2.0),
+           ("try-once-discard", "eq-33"): _emp("tod", "eq-33", cert_T, cert_T, 9.31),
+           ("round-robin", "eq-33"): _emp("rr", "eq-33", (0.01, 0.01), 0.0015, 2.57)}
+    md = dr.write(tmp_path, design, [], emp, opts)
+    rows = {tuple(c.strip() for c in ln.strip("|").split("|")[:2]): ln for ln in md.splitlines()
+            if ln.startswith("| try-once-discard |") or ln.startswith("| round-robin |")}
+    eq33 = rows[("try-once-discard", "eq-33")]
+    assert "not certified (no admissible lambda under eq-33, paper-notes 21)" in eq33
+    assert "9.31" not in eq33 and "the theorem's conservatism" not in eq33
+    assert "[0.03157, 0.02317]" in eq33 or str([round(9.31 * t, 5) for t in cert_T]) in eq33   # the value stays
+    assert "the theorem's conservatism" in rows[("try-once-discard", "example-text")]
+    assert "not certified (no admissible lambda under eq-33" in rows[("round-robin", "eq-33")]
+    assert "W reading eq-33: not certified (no admissible lambda under eq-33, paper-notes 21)" in md
+    # the MASP table marks eq-33's T_i, Delta_i as not certified on every network
+    head = next(ln for ln in md.splitlines() if ln.startswith("| protocol | network | phi(0)"))
+    assert "T_i, Delta_i under eq-33" in head
+    for e in design["masp_mad"]:
+        ln = next(ln for ln in md.splitlines()
+                  if ln.startswith(f"| {e['protocol']} | {e['network']} | {e['paper']['phi_0']} | "))
+        assert "not certified (no admissible lambda under eq-33, paper-notes 21)" in ln
+    mm = json.loads((tmp_path / "masp_mad.json").read_text())
+    assert all(m["by_reading"]["eq-33"]["certified"] is False and m["certified_for"] == "example-text" for m in mm)
+    doc = json.loads((tmp_path / "design_checks.json").read_text())
+    e33 = next(e for e in doc["empirical_masp"] if e["protocol"] == "tod" and e["w_reading"] == "eq-33")
+    assert e33["conservatism"] is None and e33["ratio_empirical_over_base"] is None and e33["T"] is not None
+    assert e33["certificate"].startswith("not certified")
+    ex = next(e for e in doc["empirical_masp"] if e["w_reading"] == "example-text")
+    assert ex["conservatism"] == 2.0 and ex["certificate"] is None
+    assert [n["w_reading"] for n in doc["not_certified"]] == ["eq-33"]

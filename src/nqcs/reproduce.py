@@ -352,6 +352,7 @@ def _report(by_reading, sweep, claims, results, opts, timings) -> str:
     rds = list(by_reading)
     prim = by_reading[rds[0]]
     k_rr = ra.etm_constants("rr", opts.rho_fraction)[0]
+    eq33 = ra.w_reading_lambda("eq-33")
     lines = [
         "# nqcs reproduction of Ren, Dimarogonas & Jungers, Section V",
         "",
@@ -378,7 +379,8 @@ def _report(by_reading, sweep, claims, results, opts, timings) -> str:
         f"{', '.join(rds[1:])}.",
         "* the constants of Theorem 1 are one consistent set of readings (see the Theorem 1 section and "
         "docs/paper-notes.md): gamma_i0 = sqrt(pi + varrho_i0 D_i^2) as printed (not the printed value 22.94), "
-        "lambda_i = sqrt(2/3) for both protocols.",
+        f"lambda_i = sqrt(2/3) for both protocols, derived for the example-text W. eq-33: {eq33['reason']} "
+        f"({eq33['detail']}); its runs use the same ETM gains, but no T_i, Delta_i is certified for it.",
         f"* x_p(0) = {tuple(opts.xp0)}, x_r(0) = {tuple(opts.xr0)}, held values start exact (e(0,0) = 0), "
         "first sample after one interval (tau_i(0,0) = 0).",
         "* quantizers: uniform, error bound n = 0.8, unbounded range; zoom mu_0 = 1, Omega = 0.6 at every arrival "

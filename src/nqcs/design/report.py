@@ -18,6 +18,9 @@ from ..examples import robot_arms as ra
 __all__ = ["compute", "check_plan", "write", "PROTOCOLS"]
 
 PROTOCOLS = {"rr": "round-robin", "tod": "try-once-discard"}
+#: The reading of W whose lambda_i the example's constants are derived for (Section V's text,
+#: :func:`nqcs.examples.robot_arms.arm_constants`); a certificate belongs to this reading only.
+CONSTANTS_READING = "example-text"
 
 
 def _gap(printed, certified):
@@ -56,24 +59,74 @@ def _net_design(kw: dict, printed: dict, i: int) -> dict:
     return entry
 
 
-def compute(rho_fraction: float = 0.5) -> dict:
-    """Constants tables and Theorem 1 bounds for both protocols."""
-    out = {"constants": [], "masp_mad": []}
+def _by_reading(entry: dict, readings: dict) -> dict:
+    """The certificate of ``entry`` under each reading of W: only a reading with an admissible
+    ``lambda_i`` (the one the constants were computed with) has one; the others are *not certified*."""
+    comp, out = entry["computed"], {}
+    for rd, lw in readings.items():
+        row = {"lambda_formula": lw["lambda"], "detail": lw["detail"]}
+        if not lw["admissible"]:
+            row.update(certified=False, T=None, Delta=None, reason=lw["reason"])
+        elif not math.isclose(lw["lambda"], entry["inputs"]["lam"], rel_tol=1e-12):
+            raise ValueError(f"{entry['network']}: the constants use lambda_i = {entry['inputs']['lam']:.6g}, the "
+                             f"{rd} W gives {lw['lambda']:.6g}; a certificate needs its own reading's constants")
+        else:
+            ok = bool(comp and comp["certified"])
+            row.update(certified=ok, T=comp["T"] if ok else None, Delta=comp["Delta"] if ok else None,
+                       reason=None if ok else (entry["input_error"] or comp["reason"]))
+        out[rd] = row
+    return out
+
+
+def compute(rho_fraction: float = 0.5, readings=ra.W_READINGS) -> dict:
+    """Constants tables and Theorem 1 bounds for both protocols, and each reading of W's certificate.
+
+    ``readings`` maps every reading of W to :func:`~nqcs.examples.robot_arms.w_reading_lambda`; each
+    ``masp_mad`` entry's ``by_reading`` says under which reading its ``T_i, Delta_i`` are certified.
+    """
+    out = {"constants": [], "masp_mad": [], "readings": {rd: ra.w_reading_lambda(rd) for rd in readings}}
+    if not out["readings"].get(CONSTANTS_READING, {}).get("admissible"):
+        raise ValueError(f"the example's constants are derived for the {CONSTANTS_READING} W; include it")
     for key, proto in PROTOCOLS.items():
         out["constants"].extend(ra.constants_table(key, rho_fraction))
         printed = ra.PRINTED[proto]
         for i, kw in enumerate(ra.theorem1_inputs(key, rho_fraction)):
             entry = _net_design(kw, printed, i)
             entry["protocol"] = proto
+            entry["by_reading"] = _by_reading(entry, out["readings"])
             out["masp_mad"].append(entry)
     return out
 
 
-def _certified(designed, proto):
+def _certified(designed, proto, reading=CONSTANTS_READING):
+    """``(T, Delta)`` per network if every network of ``proto`` is certified under ``reading``, else None."""
     ent = [e for e in designed["masp_mad"] if e["protocol"] == proto]
-    if all(e["computed"] and e["computed"]["certified"] for e in ent):
-        return tuple(e["computed"]["T"] for e in ent), tuple(e["computed"]["Delta"] for e in ent)
+    if all(e["by_reading"][reading]["certified"] for e in ent):
+        return (tuple(e["by_reading"][reading]["T"] for e in ent),
+                tuple(e["by_reading"][reading]["Delta"] for e in ent))
     return None
+
+
+def _not_certified_reason(designed, reading):
+    """The reason a reading of W has no certificate at all (no admissible lambda_i), else None."""
+    return designed["readings"][reading]["reason"]
+
+
+def _empirical_base(designed, proto, reading):
+    """What the empirical MASP of ``(proto, reading)`` searches from, and whether the ratio is a conservatism.
+
+    Returns ``(base T, Delta, kind)``; ``kind`` is ``"certified"`` (this reading's certificate: the
+    ratio is the theorem's conservatism), ``"other"`` (a reading without a certificate starts from the
+    example-text certificate's T_i: a starting point only, no ratio) or ``"case"`` (the case's T_i).
+    """
+    cert = _certified(designed, proto, reading)
+    if cert is not None:
+        return cert[0], cert[1], "certified"
+    other = _certified(designed, proto) if _not_certified_reason(designed, reading) else None
+    if other is not None:
+        return other[0], other[1], "other"
+    case = ra.CASES[next(k for k, p in PROTOCOLS.items() if p == proto)]
+    return (case["T"], case["T"]), case["Delta"], "case"
 
 
 def check_plan(designed: dict, opts, readings=ra.W_READINGS) -> dict:
@@ -83,17 +136,15 @@ def check_plan(designed: dict, opts, readings=ra.W_READINGS) -> dict:
     """
     checks, emp = [], {}
     for key, proto in PROTOCOLS.items():
-        cert = _certified(designed, proto)
         case = ra.CASES[key]
         for rd in readings:
+            cert = _certified(designed, proto, rd)      # None under a reading without an admissible lambda_i
             if cert is not None:
                 T, D = cert
                 for timing, seed in [("constant", 0)] + [("uniform", s) for s in opts.check_seeds]:
                     checks.append(dict(protocol=key, T=T, Delta=D, timing=timing, seed=seed, w_reading=rd,
                                        horizon=case["horizon"] * opts.horizon_scale, rho_fraction=opts.rho_fraction))
-                base, delta = T, D
-            else:
-                base, delta = (case["T"], case["T"]), case["Delta"]
+            base, delta, _ = _empirical_base(designed, proto, rd)
             emp[(proto, rd)] = dict(protocol=key, T_base=base, Delta=delta, track_tol=opts.track_tol,
                                     horizon=max(15.0 * opts.horizon_scale, 6.0), rho_fraction=opts.rho_fraction,
                                     w_reading=rd)
@@ -182,7 +233,8 @@ def write(out: Path, designed: dict, checks: list, emp: dict, opts) -> str:
                    "computed": None if comp is None else {k: comp[k] for k in
                                                           ("certified", "T", "Delta", "reason", "T_29a",
                                                            "Delta_29b", "lambda_bar", "rho_bar")},
-                   "optimized_phi0": e["optimized"], "paper": e["paper"], "gap": e["gap"]})
+                   "optimized_phi0": e["optimized"], "paper": e["paper"], "gap": e["gap"],
+                   "certified_for": CONSTANTS_READING, "by_reading": e["by_reading"]})
     write_text(out / "masp_mad.json", json.dumps(mm, indent=2))
     write_text(out / "tradeoff.json", json.dumps(
         [{"protocol": e["protocol"], "network": e["network"], **e["tradeoff"]} for e in designed["masp_mad"]],
@@ -191,9 +243,19 @@ def write(out: Path, designed: dict, checks: list, emp: dict, opts) -> str:
     by_proto = {}
     for c in checks:
         by_proto.setdefault((c["protocol"], c["w_reading"]), []).append(c)
+    run_readings = list(dict.fromkeys([rd for _, rd in emp] + [rd for _, rd in by_proto]))
+    uncert = {rd: _not_certified_reason(designed, rd) for rd in run_readings if _not_certified_reason(designed, rd)}
+    emp_doc = []
+    for (proto, rd), e in emp.items():
+        kind = _empirical_base(designed, proto, rd)[2]
+        emp_doc.append({**e, "base": kind, "certificate": uncert.get(rd),
+                        "ratio_empirical_over_base": None if kind == "other" else e.get("scale"),
+                        "conservatism": e.get("scale") if kind == "certified" else None})
     check_doc = {"bound_on_tracking_error": 10.0,
                  "checks": [{"protocol": p, "w_reading": rd, "runs": cs} for (p, rd), cs in by_proto.items()],
-                 "empirical_masp": [{**e, "ratio_empirical_over_base": e.get("scale")} for e in emp.values()]}
+                 "not_certified": [{"w_reading": rd, "reason": r, "detail": designed["readings"][rd]["detail"]}
+                                   for rd, r in uncert.items()],
+                 "empirical_masp": emp_doc}
     write_text(out / "design_checks.json", json.dumps(check_doc, indent=2))
     _empirical_plot(out / "empirical_masp.png", emp)
 
@@ -209,19 +271,32 @@ def write(out: Path, designed: dict, checks: list, emp: dict, opts) -> str:
         L.append(f"| {r['protocol']} | {r['network']} | {r['name']} | {r['formula']} | {_f(r['computed'], '.5g')} | "
                  f"{_f(r['paper'], '.6g')} | {'-' if r['match'] is None else ('yes' if r['match'] else 'no')} | "
                  f"{'yes' if r['used'] else 'no'} | {_md(r['conflict'] or '')} |")
-    L += ["", "MASP and MAD from eq (28)-(29) with the printed phi_ib(0) (`masp_mad.json`):", "",
-          "| protocol | network | phi(0) | T_i (nqcs) | Delta_i (nqcs) | T_i (paper) | Delta_i (paper) | "
-          "why not certified | best T_i over admissible phi(0) |", "|---|---|---|---|---|---|---|---|---|"]
+    others = [rd for rd in designed["readings"] if rd != CONSTANTS_READING]
+    L += ["", f"MASP and MAD from eq (28)-(29) with the printed phi_ib(0) (`masp_mad.json`). The constants, and so "
+          f"the certificate, are those of the {CONSTANTS_READING} W; the other readings' columns say whether "
+          "Theorem 1 certifies anything under them:", "",
+          f"| protocol | network | phi(0) | T_i (nqcs, {CONSTANTS_READING}) | Delta_i (nqcs, {CONSTANTS_READING}) | "
+          + "".join(f"T_i, Delta_i under {rd} | " for rd in others)
+          + "T_i (paper) | Delta_i (paper) | why not certified | best T_i over admissible phi(0) |",
+          "|---|---|---|---|---|" + "---|" * len(others) + "---|---|---|---|"]
     for e in mm:
         comp = e["computed"]
         why = e["input_error"] if not e["valid_input"] else (comp["reason"] or "")
+        alt = "".join(f"{_md(b['reason'] or '')} | " if not b["certified"] else f"{_f(b['T'])}, {_f(b['Delta'])} | "
+                      for b in (e["by_reading"][rd] for rd in others))
         L.append(f"| {e['protocol']} | {e['network']} | {e['paper']['phi_0']} | "
-                 f"{_f(comp and comp['T'])} | {_f(comp and comp['Delta'])} | {e['paper']['T']} | "
+                 f"{_f(comp and comp['T'])} | {_f(comp and comp['Delta'])} | {alt}{e['paper']['T']} | "
                  f"{e['paper']['Delta']} | {_md(why)} | {_f(e['optimized_phi0']['T_at_Delta_0'])} |")
     for e in mm:
         if e["optimized_phi0"]["reason"]:
             L.append("")
             L.append(f"* {e['protocol']}, {e['network']}: {e['optimized_phi0']['reason']}.")
+    for rd in others:
+        lw = designed["readings"][rd]
+        if not lw["admissible"]:
+            L += ["", f"* W reading {rd}: {lw['reason']}: {lw['detail']}. Its runs use the same ETM gains "
+                  "(gamma_i0, rho_i, lambda_bar_i) as the example-text runs, but no T_i or Delta_i is certified for "
+                  "it, no simulation is run at certified bounds for it, and no conservatism ratio is given for it."]
     L += ["", "### The paper's printed bounds against the certificate", "",
           "Under the consistent readings, the printed T_i and Delta_i of Section V are compared with the largest "
           "certified values: with the printed phi(0), and with the best admissible phi(0) (the trade-off curve). "
@@ -266,6 +341,9 @@ def write(out: Path, designed: dict, checks: list, emp: dict, opts) -> str:
                      "tracking error (the example-text W has no e_f term while u_f travels over the network) lets "
                      "that error grow inside the certified bounds (docs/paper-notes.md items 25 and 35).")
         L.append("")
+    for rd, r in uncert.items():
+        L.append(f"W reading {rd}: {r}: no certified bounds to simulate.")
+        L.append("")
     if not by_proto:
         L.append("No protocol has a certified pair, so there is nothing to simulate at certified bounds.")
         L.append("")
@@ -273,15 +351,23 @@ def write(out: Path, designed: dict, checks: list, emp: dict, opts) -> str:
     L += [f"Empirical MASP: bisection on a common factor of T_i (constant timing) for the largest loop that still "
           f"tracks (max abs(eta) over the last 5 s at most {opts.track_tol}), each run over {_f(hz)} time units "
           "(shorter than the cases' horizons, so its values differ slightly from Table 1's):", "",
-          "| protocol | W reading | base T_i | Delta_i | empirical T_i | empirical / base | note |",
-          "|---|---|---|---|---|---|---|"]
+          "| protocol | W reading | certified T_i under this W | base T_i | Delta_i | empirical T_i | "
+          "empirical / base | note |",
+          "|---|---|---|---|---|---|---|---|"]
     for (proto, rd), e in emp.items():
-        base_is_cert = _certified(designed, proto) is not None
-        note = e["reason"] or ("base = certified T_i: the ratio is the theorem's conservatism" if base_is_cert
-                               else "no certified T_i: base = the case's T_i")
+        kind = _empirical_base(designed, proto, rd)[2]
+        cert = _certified(designed, proto, rd)
+        note = {"certified": "base = certified T_i" + (": the ratio is the theorem's conservatism"
+                                                        if e["scale"] is not None else ""),
+                "other": f"base = the {CONSTANTS_READING} certificate's T_i, the search's starting point only: "
+                         "no conservatism ratio",
+                "case": "no certified T_i: base = the case's T_i"}[kind]
+        if e["reason"]:
+            note = f"{e['reason']}; {note}"
         dl = e["Delta"] if not isinstance(e["Delta"], (list, tuple)) else [round(d, 5) for d in e["Delta"]]
-        L.append(f"| {proto} | {rd} | {[round(t, 5) for t in e['T_base']]} | {dl} | "
-                 f"{'-' if e['T'] is None else [round(t, 5) for t in e['T']]} | {_f(e['scale'], '.3g')} | "
-                 f"{_md(note)} |")
+        cert_cell = uncert.get(rd) or ("-" if cert is None else str([round(t, 5) for t in cert[0]]))
+        L.append(f"| {proto} | {rd} | {_md(cert_cell)} | {[round(t, 5) for t in e['T_base']]} | {dl} | "
+                 f"{'-' if e['T'] is None else [round(t, 5) for t in e['T']]} | "
+                 f"{'-' if kind == 'other' else _f(e['scale'], '.3g')} | {_md(note)} |")
     L += ["", "![empirical MASP](empirical_masp.png)", ""]
     return "\n".join(L)

@@ -37,7 +37,7 @@ from ...triggers import PaperETM, TimeTriggered
 
 __all__ = ["Params", "plant", "controller", "feedforward", "arm_constants", "etm_constants", "build", "CASES",
            "XP0", "XR0", "PAPER_TABLE1", "W_READINGS", "example_w", "w_omega_default", "w_omega_interval",
-           "constants_table", "theorem1_inputs", "PRINTED"]
+           "constants_table", "theorem1_inputs", "PRINTED", "w_reading_lambda"]
 
 #: Initial states used for reproduction (unstated in the paper; docs/paper-notes.md).
 XP0 = (0.5, 0.0, -0.5, 0.0)
@@ -196,8 +196,8 @@ def arm_constants(protocol: str, arm: int, *, w_omega: float | None = None, para
     a, c = params.a[arm], params.c[arm]
     D = math.sqrt(3.0) * max(1.0 + a, c)
     M = math.sqrt(_ELL) if proto == "round-robin" else 1.0
-    lam_floor = math.sqrt((_ELL - 1) / _ELL)
-    lam = max(lam_floor, om * error_bound + zoom_omega)
+    lam_w = w_reading_lambda("example-text", w_omega=om, error_bound=error_bound, zoom_omega=zoom_omega)
+    lam_floor, lam = lam_w["lambda_floor"], lam_w["lambda"]
     varrho0 = _VARRHO0
     varrho1 = varrho0 * M / lam
     gamma0 = math.sqrt(_PI + varrho0 * D * D)
@@ -232,6 +232,37 @@ def etm_constants(protocol: str, rho_fraction: float = 0.5, params: Params = Par
         lb = lambda_bar(k["lambda"], rho, k["gamma0"], k["L_bar0"]) if certified else k["lambda"]
         out.append({**k, "rho_bar": rb, "rho": rho, "lambda_bar": lb, "certified": certified})
     return out
+
+
+def w_reading_lambda(reading: str, *, w_omega: float | None = None, error_bound: float = _N_MAX,
+                     zoom_omega: float = _OMEGA_MAX) -> dict:
+    """The example's ``lambda_i`` formula under one reading of W: is there an admissible ``lambda_i < 1``?
+
+    ``lambda_i = max{sqrt((ell_i-1)/ell_i), omega_i n + Omega}`` (``m_i`` read as 1,
+    docs/paper-notes.md item 21). The example derives it for the text's weighted W, with
+    ``omega_i`` the W's weight on the errors; eq (33)'s ``|(e_eta, e_r, mu_i)|`` weighs the
+    errors with ``omega_i = 1``, which gives ``n + Omega = 1.4 >= 1``: no admissible
+    ``lambda_i``, so no Theorem 1 certificate exists for that reading. Returns
+    ``{"reading", "omega", "lambda_floor", "lambda", "admissible", "reason", "detail"}``;
+    ``reason`` is ``None`` when admissible.
+    """
+    if reading == "example-text":
+        om = w_omega_default(error_bound, zoom_omega) if w_omega is None else float(w_omega)
+        weight = f"the text's weight omega_i = {om:g}"
+    elif reading == "eq-33":
+        om = 1.0
+        weight = "eq (33)'s unit weight omega_i = 1 on (e_eta, e_r)"
+    else:
+        raise ValueError(f"w_reading={reading!r}: use one of {list(W_READINGS)}")
+    floor = math.sqrt((_ELL - 1) / _ELL)
+    lam = max(floor, om * error_bound + zoom_omega)
+    ok = lam < 1.0
+    detail = (f"lambda_i = max{{sqrt((ell_i-1)/ell_i), omega_i n + Omega}} with {weight}, n = {error_bound:g}, "
+              f"Omega = {zoom_omega:g}: max{{{floor:.4g}, {om * error_bound + zoom_omega:.4g}}} = {lam:.4g}"
+              + (" < 1" if ok else " >= 1, so no admissible lambda_i < 1 (Assumption 5)"))
+    return {"reading": reading, "omega": om, "lambda_floor": floor, "lambda": lam, "admissible": ok,
+            "reason": None if ok else f"not certified (no admissible lambda under {reading}, paper-notes 21)",
+            "detail": detail}
 
 
 def example_w(reading: str = "example-text", w_omega: float | None = None):
