@@ -121,6 +121,15 @@ def test_reproduce_cli_writes_every_artifact(tmp_path):
         float(np.linalg.norm(saved.eta[-1, 2:])))
     report = (out / "report.md").read_text()
     md = (out / "table1.md").read_text()
+    # the opening lines: the primary reading's transmissions and tracking, ET vs TT, from this run
+    opening = report.split("\n## ")[0]
+    assert "**In short: the primary reading, example-text" in opening.splitlines()[2]
+    cs = {c["id"]: c for c in table["cases"]}
+    for p in ("rr", "tod"):
+        for ne, nt in zip(cs[f"{p}-event"]["networks"], cs[f"{p}-time"]["networks"]):
+            assert f"{ne['name']} {ne['transmissions']} vs {nt['transmissions']}" in opening
+            assert f"{ne['name']} {ne['max_tracking_error_last_5s']:.4g} vs {nt['max_tracking_error_last_5s']:.4g}" \
+                in opening
     for doc in (md, report):       # the markdown Table 1 shows each network's final |eta_i| from the results
         assert "final abs(eta_i), example-text" in doc
         for c in table["cases"]:

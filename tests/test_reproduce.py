@@ -116,3 +116,43 @@ def test_certificate_and_conservatism_only_under_a_reading_with_admissible_lambd
     ex = next(e for e in doc["empirical_masp"] if e["w_reading"] == "example-text")
     assert ex["conservatism"] == 2.0 and ex["certificate"] is None
     assert [n["w_reading"] for n in doc["not_certified"]] == ["eq-33"]
+
+
+# -- the opening lines of report.md -------------------------------------------------------------
+def test_report_opens_with_savings_and_tracking_of_the_primary_reading_and_who_does_both():
+    from nqcs.claims import evaluate_claims
+
+    def rows(ev_tx, ev_max, tt_max, warn=()):
+        out = _rows(ev_tx, (0.5, 0.6), ev_max, tt_max)
+        for r in out:
+            r["trigger"] = r["id"].split("-")[1]
+            r["warnings"] = [{"code": w, "network": None, "message": ""} for w in warn] if r["trigger"] == "event" \
+                else []
+        return out
+
+    by = {"example-text": rows((428, 599), (1.786, 2.304), (0.1739, 0.3482), warn=("tracking-lost",)),
+          "eq-33": rows((2300, 2285), (0.1742, 0.3481), (0.1739, 0.3482)),
+          "example-text+uf-direct": rows((152, 210), (0.0002122, 0.002589), (1.087e-05, 1.842e-05))}
+    claims = [c for rd, cs in by.items() for c in evaluate_claims(cs, [], reading=rd, track_tol=1.0)]
+    checks = [{"protocol": "try-once-discard", "w_reading": "example-text", "T": [0.00339, 0.00249],
+               "max_tracking_error_last_window": m, "warnings": ["tracking-lost"]} for m in (9.822, 5.24, 13.34)]
+    head = "\n".join(rp._headline(by, claims, checks, 1.0))
+    first = head.splitlines()[0]
+    assert "example-text" in first and "saves transmissions but loses tracking" in first
+    assert "`tracking-bounded` fails" in first and "`tracking-lost`" in first
+    assert "73.8 to 81.4 % fewer transmissions" in first          # 1 - 599/2285 (TOD) .. 1 - 428/2300 (RR)
+    for p, samples in (("Round-Robin", 2300), ("TOD", 2285)):
+        line = next(ln for ln in head.splitlines() if ln.startswith(f"* {p}:"))
+        assert f"arm1 428 vs {samples}, arm2 599 vs {samples}" in line
+        assert "arm1 1.786 vs 0.1739, arm2 2.304 vs 0.3482" in line
+    assert "also at Theorem 1's certified bounds (try-once-discard, T = [0.00339, 0.00249]): max |eta| over the " \
+           "last 5 s 5.24 to 13.34 in 3 runs (0 within the tolerance, `tracking-lost` in 3)" in head
+    both = next(ln for ln in head.splitlines() if "both saves and tracks" in ln)
+    assert both.startswith("* **example-text+uf-direct both saves and tracks** (90.8 to 93.4 % fewer")
+    assert "arm1 152 vs 2300" in both and "arm1 0.0002122 vs 1.087e-05" in both
+    assert "eq-33: `et-saves` fails, `tracking-bounded` holds" in head
+
+    # a primary reading that saves and tracks says so
+    by2 = {"example-text+uf-direct": by["example-text+uf-direct"]}
+    claims2 = evaluate_claims(by2["example-text+uf-direct"], [], reading="example-text+uf-direct", track_tol=1.0)
+    assert "saves transmissions and keeps tracking" in rp._headline(by2, claims2, [], 1.0)[0]

@@ -335,7 +335,7 @@ def reproduce(out: Path | str, opts: ReproduceOptions = ReproduceOptions(),
                 "elapsed_s": time.perf_counter() - t_start,
                 "summaries": {f"{cid} ({rd})": res.summary() for (cid, rd), (_, res) in results.items()}}
     write_text(out / "run.json", json.dumps(run_info, indent=2, default=_json_default))
-    write_text(out / "report.md", _report(by_reading, sweep, claims, results, opts, timings) + design_md)
+    write_text(out / "report.md", _report(by_reading, sweep, claims, results, opts, timings, checks) + design_md)
     return table
 
 
@@ -347,7 +347,87 @@ def _json_default(v):
     raise TypeError(f"not JSON serialisable: {type(v).__name__}")
 
 
-def _report(by_reading, sweep, claims, results, opts, timings) -> str:
+def _verdict(claims, claim, reading):
+    return next(c["holds"] for c in claims if c["claim"] == claim and c["reading"] == reading)
+
+
+def _tx_pairs(cases, proto):
+    """``"arm1 428 vs 2300"`` per network: event- against time-triggered transmissions."""
+    ev, tt = cases[CASE_IDS.index(f"{proto}-event")], cases[CASE_IDS.index(f"{proto}-time")]
+    return ", ".join(f"{ne['name']} {ne['transmissions']} vs {nt['transmissions']}"
+                     for ne, nt in zip(ev["networks"], tt["networks"]))
+
+
+def _saved(cases):
+    """``"81.4 to 83.0 % fewer"``: the range over both protocols and every network of 1 - ET/TT transmissions."""
+    f = [100 * (1 - ne["transmissions"] / nt["transmissions"]) for p in ("rr", "tod")
+         for ne, nt in zip(cases[CASE_IDS.index(f"{p}-event")]["networks"],
+                           cases[CASE_IDS.index(f"{p}-time")]["networks"]) if nt["transmissions"]]
+    return f"{min(f):.1f} to {max(f):.1f} % fewer transmissions than time-triggered" if f else "no time-triggered count"
+
+
+def _err_pairs(cases, proto):
+    """``"arm1 1.786 vs 0.1739"`` per network: max |eta_i| over the last 5 s, event- against time-triggered."""
+    ev, tt = cases[CASE_IDS.index(f"{proto}-event")], cases[CASE_IDS.index(f"{proto}-time")]
+    return ", ".join(f"{ne['name']} {ne['max_tracking_error_last_5s']:.4g} vs {nt['max_tracking_error_last_5s']:.4g}"
+                     for ne, nt in zip(ev["networks"], tt["networks"]))
+
+
+def _headline(by_reading, claims, checks, track_tol) -> list[str]:
+    """The opening lines of report.md: does the primary reading save transmissions, does it still track,
+    and which reading does both -- every number from the runs of this job (``by_reading``: the case rows
+    of table1.json per reading; ``claims``: claims.json; ``checks``: the runs at the certified bounds)."""
+    rds = list(by_reading)
+    prim, cases = rds[0], by_reading[rds[0]]
+    saves, tracks = _verdict(claims, "et-saves", prim), _verdict(claims, "tracking-bounded", prim)
+    name = {"rr": "Round-Robin", "tod": "TOD"}
+    w_text = {"example-text": "W_i = omega_i |e_a| + |mu_i|", "eq-33": "W_i = |(e_eta, e_r, mu_i)|"}
+    route = "u_f over the network" if VARIANTS[prim]["uf_over_network"] else "u_f sent directly"
+    what = {(True, True): "saves transmissions and keeps tracking",
+            (True, False): "saves transmissions but loses tracking",
+            (False, True): "keeps tracking but does not save transmissions on every network",
+            (False, False): "neither saves transmissions on every network nor keeps tracking"}[(saves, tracks)]
+    warn = sorted({w["code"] for c in cases if c["trigger"] == "event" for w in c.get("warnings", [])})
+    L = [f"**In short: the primary reading, {prim} ({w_text[VARIANTS[prim]['w_reading']]}, {route}), {what}** "
+         f"(claims `et-saves` {'holds' if saves else 'fails'}, `tracking-bounded` {'holds' if tracks else 'fails'}"
+         f" at tolerance {track_tol:g}"
+         + (f"; warnings on its event-triggered runs: {', '.join(f'`{w}`' for w in warn)}" if warn else "")
+         + f"). It sends {_saved(cases)}, and its tracking error is, per network:", ""]
+    for p in ("rr", "tod"):
+        L.append(f"* {name[p]}: transmissions event- vs time-triggered {_tx_pairs(cases, p)}; max |eta_i| over "
+                 f"the last 5 s, event- vs time-triggered, {_err_pairs(cases, p)}.")
+    at = [c for c in checks if c["w_reading"] == VARIANTS[prim]["w_reading"] and VARIANTS[prim]["uf_over_network"]]
+    for p in dict.fromkeys(c["protocol"] for c in at):
+        cs = [c for c in at if c["protocol"] == p]
+        m = [c["max_tracking_error_last_window"] for c in cs]
+        lost = sum("tracking-lost" in c.get("warnings", []) for c in cs)
+        L.append(f"* {'also ' if not tracks else ''}at Theorem 1's certified bounds ({p}, T = {[round(t, 5) for t in cs[0]['T']]}): max |eta| over "
+                 f"the last 5 s {min(m):.4g} to {max(m):.4g} in {len(cs)} runs ({sum(x <= track_tol for x in m)} "
+                 f"within the tolerance, `tracking-lost` in {lost}).")
+    both = [r for r in rds if _verdict(claims, "et-saves", r) and _verdict(claims, "tracking-bounded", r)]
+    for r in both:
+        cs = by_reading[r]
+        L.append(f"* **{r} both saves and tracks** ({_saved(cs)}): " + "; ".join(
+            f"{name[p]} transmissions {_tx_pairs(cs, p)}, max |eta_i| over the last 5 s {_err_pairs(cs, p)}"
+            for p in ("rr", "tod")) + " (event- vs time-triggered).")
+    if not tracks:
+        L.append("* why the primary reading loses tracking: 'Deviations from the paper' below and "
+                 "docs/paper-notes.md items 25 and 35.")
+    if not both:
+        L.append(f"* no reading both saves transmissions on every network and keeps tracking (tolerance "
+                 f"{track_tol:g}).")
+    for r in rds[1:]:
+        if r not in both:
+            cs = by_reading[r]
+            L.append(f"* {r}: `et-saves` {'holds' if _verdict(claims, 'et-saves', r) else 'fails'}, "
+                     f"`tracking-bounded` {'holds' if _verdict(claims, 'tracking-bounded', r) else 'fails'}; "
+                     f"{_saved(cs)}: " + "; ".join(f"{name[p]} transmissions {_tx_pairs(cs, p)}"
+                                                   for p in ("rr", "tod")) + " (event- vs time-triggered).")
+    L.append("")
+    return L
+
+
+def _report(by_reading, sweep, claims, results, opts, timings, checks=()) -> str:
     c_rr, c_tod = ra.CASES["rr"], ra.CASES["tod"]
     rds = list(by_reading)
     prim = by_reading[rds[0]]
@@ -356,6 +436,7 @@ def _report(by_reading, sweep, claims, results, opts, timings) -> str:
     lines = [
         "# nqcs reproduction of Ren, Dimarogonas & Jungers, Section V",
         "",
+        *_headline(by_reading, claims, checks, opts.track_tol),
         "Two coupled single-link robot arms (eq 31-32), one network per arm with three nodes "
         "(`q_i1`, `q_i2`, `u_i`), zoom-quantized, constant sampling intervals and delays, "
         "the ETM of eq (25) with phi_i = |eta_i|^2 and two readings of W_i. Generated by `nqcs reproduce`; every "
