@@ -156,3 +156,42 @@ def test_report_opens_with_savings_and_tracking_of_the_primary_reading_and_who_d
     by2 = {"example-text+uf-direct": by["example-text+uf-direct"]}
     claims2 = evaluate_claims(by2["example-text+uf-direct"], [], reading="example-text+uf-direct", track_tol=1.0)
     assert "saves transmissions and keeps tracking" in rp._headline(by2, claims2, [], 1.0)[0]
+
+
+# -- rho_sweep.png: a reading on the time-triggered level stays visible -----------------------------
+def test_sweep_figure_sets_readings_on_the_time_triggered_level_apart():
+    import matplotlib.pyplot as plt
+
+    fracs = (0.1, 0.5, 0.9)
+    sweep = []
+    for p in ("rr", "tod"):
+        for rd in rp.VARIANTS:
+            for k, f in enumerate(fracs):
+                on = rd.startswith("eq-33") and p == "rr"        # eq-33 sends (almost) every sample on RR only
+                tx = (2300 - k, 2299 - k) if on else (1500 - 500 * k, 1600 - 500 * k)
+                sweep.append({"protocol": p, "reading": rd, "rho_fraction": f,
+                              "networks": [{"name": f"arm{i + 1}", "samples": 2300, "transmissions": t,
+                                            "max_tracking_error_last_5s": 0.1} for i, t in enumerate(tx)]})
+    fig = rp._sweep_fig(sweep)
+    try:
+        rr, tod = fig.axes[0], fig.axes[1]
+        styles = {}
+        for ln in rr.lines:
+            if ", arm" in str(ln.get_label()):
+                rd = ln.get_label().split(", arm")[0]
+                styles.setdefault(rd, set()).add((ln.get_color(), ln.get_marker()))
+        assert set(styles) == set(rp.VARIANTS)
+        assert all(len(v) == 1 for v in styles.values())                 # one style per reading
+        assert len({next(iter(v)) for v in styles.values()}) == len(rp.VARIANTS)
+        assert len({next(iter(v))[1] for v in styles.values()}) == len(rp.VARIANTS)   # and one marker each
+        # the RR panel zooms onto the level: the eq-33 readings' lines, in % of the samples, apart from 100 %
+        insets = [a for a in rr.child_axes if a.get_title().startswith("zoom")]
+        assert len(insets) == 1
+        ins = insets[0]
+        assert {ln.get_label().split(", arm")[0] for ln in ins.lines if ", arm" in str(ln.get_label())} == {
+            "eq-33", "eq-33+uf-direct"}
+        lo, hi = ins.get_ylim()
+        assert lo < 100 * (2297 / 2300) and hi > 100 and hi - lo < 1.0
+        assert not tod.child_axes                                          # no zoom where no reading is there
+    finally:
+        plt.close(fig)

@@ -145,8 +145,19 @@ def _case_figure(path, case, runs, primary):
     plt.close(fig)
 
 
-def _sweep_figure(path, sweep, tt_fraction=1.0):
-    """One column per protocol: transmissions/samples and tracking against rho_i / rho_bar_i."""
+#: Markers of the readings in rho_sweep.png, in VARIANTS order: hollow and of different shapes, so that
+#: readings lying on top of one another (eq-33 and eq-33+uf-direct, both on the time-triggered level) all show.
+_SWEEP_MARKERS = ("o", "s", "^", "v", "D", "P")
+
+
+def _sweep_fig(sweep, tt_fraction=1.0, near=0.02):
+    """The rho sweep's figure (returned, not saved): one column per protocol, transmissions/samples above,
+    max |eta_i| over the last 5 s below; one colour and marker per reading, one line style per network.
+
+    The time-triggered level is a wide grey band under the lines. Where some reading stays within ``near``
+    of it at every point of a panel, that panel gets an inset that zooms onto the band (those readings'
+    lines and the level, in % of the samples), so that such a line does not read as the level itself.
+    """
     from .plotting import _plt
 
     from matplotlib.lines import Line2D
@@ -154,22 +165,47 @@ def _sweep_figure(path, sweep, tt_fraction=1.0):
     plt = _plt()
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True)
     readings = list(dict.fromkeys(r["reading"] for r in sweep))
-    handles = [Line2D([], [], color=f"C{k}", marker="o", ms=3, label=rd) for k, rd in enumerate(readings)]
+    style = {rd: dict(color=f"C{k}", marker=_SWEEP_MARKERS[k % len(_SWEEP_MARKERS)], mfc="none", mew=1.1,
+                      ms=6.5 if _SWEEP_MARKERS[k % len(_SWEEP_MARKERS)] == "s" else 5)
+             for k, rd in enumerate(readings)}
+    handles = [Line2D([], [], label=rd, **style[rd]) for rd in readings]
     handles += [Line2D([], [], color="gray", ls=ls, label=f"network {i + 1}") for i, ls in enumerate(("-", "--"))]
-    handles.append(Line2D([], [], color="k", ls=":", label="time-triggered (every sample)"))
+    handles.append(Line2D([], [], color="0.6", lw=6, alpha=0.45, label="time-triggered (every sample)"))
     for col, p in enumerate(("rr", "tod")):
         ax, ax2 = axes[0, col], axes[1, col]
-        for k, rd in enumerate(readings):
+        ax.axhline(tt_fraction, color="0.6", lw=6, alpha=0.45, zorder=0, label="time-triggered")
+        on_level, curves = [], []
+        for rd in readings:
             rows = sorted((r for r in sweep if r["protocol"] == p and r["reading"] == rd),
                           key=lambda r: r["rho_fraction"])
+            if not rows:
+                continue
             x = [r["rho_fraction"] for r in rows]
+            fr_all = []
             for i in range(len(rows[0]["networks"])):
                 ls = "-" if i == 0 else "--"
-                ax.plot(x, [r["networks"][i]["transmissions"] / r["networks"][i]["samples"] for r in rows], ls,
-                        marker="o", ms=3, color=f"C{k}", alpha=0.85)
-                ax2.semilogy(x, [r["networks"][i]["max_tracking_error_last_5s"] for r in rows], ls, marker="o",
-                             ms=3, color=f"C{k}")
-        ax.axhline(tt_fraction, color="k", lw=1.2, ls=":")
+                name = rows[0]["networks"][i]["name"]
+                fr = [r["networks"][i]["transmissions"] / r["networks"][i]["samples"] for r in rows]
+                fr_all += fr
+                curves.append((rd, x, fr, ls, name))
+                ax.plot(x, fr, ls, lw=1.1, alpha=0.9, label=f"{rd}, {name}", **style[rd])
+                ax2.semilogy(x, [r["networks"][i]["max_tracking_error_last_5s"] for r in rows], ls, lw=1.1,
+                             label=f"{rd}, {name}", **style[rd])
+            if min(fr_all) >= tt_fraction - near:
+                on_level.append(rd)
+        if on_level:
+            ins = ax.inset_axes((0.5, 0.47, 0.48, 0.36))
+            lo = min(min(fr) for rd, _, fr, _, _ in curves if rd in on_level)
+            ins.axhline(100 * tt_fraction, color="0.6", lw=6, alpha=0.45, zorder=0)
+            for rd, x, fr, ls, name in curves:
+                if rd in on_level:
+                    ins.plot(x, [100 * f for f in fr], ls, lw=1.0, label=f"{rd}, {name}", **style[rd])
+            pad = max(0.1, 0.15 * 100 * (tt_fraction - lo))
+            ins.set_ylim(100 * lo - pad, 100 * tt_fraction + pad)
+            ins.set_xlim(ax.get_xlim())
+            ins.tick_params(labelsize=6.5)
+            ins.set_title("zoom on the time-triggered level, % of samples", fontsize=7)
+            ins.grid(True, alpha=0.3)
         ax.set_ylim(0, 1.08)
         ax.set_title(ra.CASES[p]["protocol"] + f" (T = {ra.CASES[p]['T']})")
         ax.set_ylabel("transmissions / samples")
@@ -180,8 +216,16 @@ def _sweep_figure(path, sweep, tt_fraction=1.0):
     fig.suptitle("The ETM across its certified gain range rho_i in (0, rho_bar_i) (eq 25-27)")
     fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
+    return fig
+
+
+def _sweep_figure(path, sweep, tt_fraction=1.0):
+    """Write :func:`_sweep_fig` to ``path``."""
+    from .plotting import _plt
+
+    fig = _sweep_fig(sweep, tt_fraction)
     fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _plt().close(fig)
 
 
 # -- tables ------------------------------------------------------------------------------------
