@@ -120,6 +120,22 @@ def test_reproduce_cli_writes_every_artifact(tmp_path):
     assert table["cases"][0]["networks"][1]["final_tracking_error"] == pytest.approx(
         float(np.linalg.norm(saved.eta[-1, 2:])))
     report = (out / "report.md").read_text()
+    md = (out / "table1.md").read_text()
+    # the opening lines: the primary reading's transmissions and tracking, ET vs TT, from this run
+    opening = report.split("\n## ")[0]
+    assert "**In short: the primary reading, example-text" in opening.splitlines()[2]
+    cs = {c["id"]: c for c in table["cases"]}
+    for p in ("rr", "tod"):
+        for ne, nt in zip(cs[f"{p}-event"]["networks"], cs[f"{p}-time"]["networks"]):
+            assert f"{ne['name']} {ne['transmissions']} vs {nt['transmissions']}" in opening
+            assert f"{ne['name']} {ne['max_tracking_error_last_5s']:.4g} vs {nt['max_tracking_error_last_5s']:.4g}" \
+                in opening
+    for doc in (md, report):       # the markdown Table 1 shows each network's final |eta_i| from the results
+        assert "final abs(eta_i), example-text" in doc
+        for c in table["cases"]:
+            for n in c["networks"]:
+                assert any(ln.startswith(f"| {c['id']} | {n['name']} |") and
+                           f"| {n['final_tracking_error']:.4g} |" in ln for ln in doc.splitlines())
     assert "fig1_rr.png" in report and "Deviations" in report and "887" in report
     assert "## Claims" in report and "rho_sweep.png" in report and "## Diagnostics" in report
     assert "## Theorem 1" in report and "tradeoff.png" in report and "Empirical MASP" in report
@@ -145,8 +161,11 @@ def test_reproduce_cli_writes_every_artifact(tmp_path):
     assert not by[("round-robin", "arm2")]["valid_input"] and "phi0_0=0.8816" in by[("round-robin", "arm2")][
         "input_error"]
     checks = json.loads((out / "design_checks.json").read_text())
+    # only the example-text W has an admissible lambda_i, so only it is checked at certified bounds
     assert [(c["protocol"], c["w_reading"], len(c["runs"])) for c in checks["checks"]] == [
-        ("try-once-discard", "example-text", 4), ("try-once-discard", "eq-33", 4)]
+        ("try-once-discard", "example-text", 4)]
+    assert [n["w_reading"] for n in checks["not_certified"]] == ["eq-33"]
+    assert all(m["by_reading"]["eq-33"]["certified"] is False for m in mm)
     for emp in checks["empirical_masp"]:
         assert emp["scale"] is None or emp["scale"] >= 1.0
     for f in ("tradeoff.png", "empirical_masp.png", "tradeoff.json"):
