@@ -113,7 +113,7 @@ def test_user_components_and_methods_fall_back_with_the_reason():
     with pytest.warns(nqcs.FallbackWarning, match=r"field table = \{'a': 1\} cannot be passed to compiled code"):
         r = nqcs.simulate(linear_loop(trigger=DictTrigger({"a": 1})), 0.5, xp0=[1, 0], xr0=[0, 0], engine="fast")
     assert r.meta["engine"] == "reference"
-    with pytest.warns(nqcs.FallbackWarning, match="runs method='rk4' only"):
+    with pytest.warns(nqcs.FallbackWarning, match="runs method='rk4' and 'rk45'; method='dop853' runs in the reference"):
         nqcs.simulate(linear_loop(), 0.2, xp0=[1, 0], xr0=[0, 0], engine="fast", method="dop853")
     import warnings
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import functools
+import math
 from importlib.metadata import PackageNotFoundError, version
 
 import numpy as np
@@ -16,7 +17,7 @@ from .timing import schedule
 __all__ = ["simulate", "simulate_prepared", "memory_estimate", "check_options", "check_seed", "METHODS", "ENGINES",
            "FallbackWarning"]
 
-METHODS = ("rk4", "dop853")
+METHODS = ("rk4", "rk45", "dop853")
 ENGINES = ("auto", "fast", "reference")
 
 
@@ -65,7 +66,8 @@ def check_options(*, t_final, max_step=1e-3, max_norm=1e8, store="full", engine=
             out.append((name, str(err).replace("simulate: ", "")))
 
     check("t_final", check_positive, "simulate", "t_final", t_final)
-    check("max_step", check_positive, "simulate", "max_step", max_step)
+    if max_step is not None:         # None: the method's default (default_max_step)
+        check("max_step", check_positive, "simulate", "max_step", max_step, allow_inf=method != "rk4")
     check("max_norm", check_positive, "simulate", "max_norm", max_norm, allow_inf=True)
     check("rtol", check_positive, "simulate", "rtol", rtol)
     check("atol", check_positive, "simulate", "atol", atol)
@@ -77,6 +79,11 @@ def check_options(*, t_final, max_step=1e-3, max_norm=1e8, store="full", engine=
     for k, sd in enumerate(seeds):
         check(f"seeds[{k}]", check_seed, sd, f"seeds[{k}]")
     return out
+
+
+def default_max_step(method) -> float:
+    """``max_step`` when none is given: ``1e-3`` for RK4's equal steps, unbounded for the adaptive methods."""
+    return 1e-3 if method == "rk4" else math.inf
 
 
 def _raise_options(problems):
@@ -107,7 +114,7 @@ def _package_version():
 
 
 def simulate(system: NetworkedSystem, t_final: float, *, xp0, xr0, xc0=None, zhat0="exact", seed=None,
-             method: str = "rk4", max_step: float = 1e-3, rtol: float = 1e-10, atol: float = 1e-12,
+             method: str = "rk4", max_step: float | None = None, rtol: float = 1e-10, atol: float = 1e-12,
              max_norm: float = 1e8, progress=None, engine: str = "auto", store="full") -> SimulationResult:
     """Simulate the hybrid model (13) of ``system`` on ``[0, t_final]``.
 
@@ -127,10 +134,18 @@ def simulate(system: NetworkedSystem, t_final: float, *, xp0, xr0, xc0=None, zha
         Seeds the random timing laws; one child ``SeedSequence`` per network
         (``SeedSequence.spawn``). ``None`` draws fresh entropy, which is
         recorded in ``result.meta["seed_entropy"]`` so the run can be redone.
-    method : {"rk4", "dop853"}
-        Flow integrator: fixed-step classic Runge-Kutta with at most
-        ``max_step`` per step, every flow split into equal steps ending on
-        the event time; or SciPy's adaptive DOP853 with ``rtol``/``atol``.
+    method : {"rk4", "rk45", "dop853"}
+        Flow integrator, every flow ending exactly at the next event time:
+        ``"rk4"`` fixed-step classic Runge-Kutta, each flow split into equal
+        steps of at most ``max_step``; ``"rk45"`` Dormand-Prince 5(4) with
+        error control (``rtol``/``atol``, steps of at most ``max_step``, the
+        step size carried across events), in both engines; ``"dop853"``
+        SciPy's DOP853 restarted at every event (reference engine only).
+    max_step : float, optional
+        Default ``1e-3`` for ``"rk4"``, unbounded for the adaptive methods.
+    rtol, atol : float
+        Tolerances of ``"rk45"`` and ``"dop853"`` (the error of a step is
+        measured against ``atol + rtol * |x|``, componentwise, RMS norm).
     max_norm : float
         The run stops with ``status == "diverged"`` when a state component
         is not finite or its magnitude exceeds this bound.
@@ -159,6 +174,7 @@ def simulate(system: NetworkedSystem, t_final: float, *, xp0, xr0, xc0=None, zha
     _raise_options(check_options(t_final=t_final, max_step=max_step, max_norm=max_norm, store=store, engine=engine,
                                  method=method, rtol=rtol, atol=atol))
     seed = check_seed(seed)
+    max_step = default_max_step(method) if max_step is None else max_step
     t_final, max_step, max_norm = float(t_final), float(max_step), float(max_norm)
     rtol, atol = float(rtol), float(atol)
     store_every = _store_every(store)
@@ -304,7 +320,8 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
 
         z_fast = np.full(model.n_z, np.nan) if isinstance(zhat0, str) and zhat0 == "exact" else zhat_init
         try:                                          # NaN: the kernel makes e(0, 0) = 0 with its own arithmetic
-            raw = driver.run(model, t_final, x0, z_fast, schedules, max_step=max_step, max_norm=max_norm,
+            raw = driver.run(model, t_final, x0, z_fast, schedules, method=method, max_step=max_step, rtol=rtol,
+                             atol=atol, max_norm=max_norm,
                            store_every=store_every, prepared=prepared, progress=progress)
         except _numba_typing_error() as err:
             if engine == "fast":
@@ -360,10 +377,10 @@ def _choose_engine(engine, method, model):
 
     if engine == "reference":
         return "reference", None, None, 0.0
-    if method != "rk4":
+    if method not in ("rk4", "rk45"):
         if engine == "fast":
-            warnings.warn(FallbackWarning(f"engine='fast' runs method='rk4' only; method={method!r} runs in the "
-                                          "reference engine"), stacklevel=4)
+            warnings.warn(FallbackWarning(f"engine='fast' runs method='rk4' and 'rk45'; method={method!r} runs in "
+                                          "the reference engine"), stacklevel=4)
         return "reference", None, f"method={method!r} runs in the reference engine", 0.0
     t0 = time.perf_counter()
     try:

@@ -12,8 +12,8 @@ from .fast import _K_GAMMA, _K_NODE, _K_ORDER, _K_SIGNAL, EVENTS, ROWS, TABLES
 __all__ = ["run"]
 
 
-def run(model, t_final, x0, zhat0, schedules, *, max_step=1e-3, max_norm=1e8, store_every=1, prepared=None,
-        progress=None):
+def run(model, t_final, x0, zhat0, schedules, *, method="rk4", max_step=1e-3, rtol=1e-6, atol=1e-9, max_norm=1e8,
+        store_every=1, prepared=None, progress=None):
     """Simulate ``model`` with the compiled kernel; returns the raw arrays of a result (see ``simulate``).
 
     ``schedules``: per network ``(sampling instants, arrival instants)``
@@ -53,8 +53,10 @@ def run(model, t_final, x0, zhat0, schedules, *, max_step=1e-3, max_norm=1e8, st
         def call(fn, _info, *a):
             return fn(*a)
     try:
-        n_rows, n_ev, status = call(_call_kernel, info, pk, P, model, x, zhat, t_final, max_step, max_norm,
-                                    store_every, mu, times, arrivals, s_off, R, E, underflow, info)
+        opts = (float(t_final), float(max_step), float(max_norm), int(store_every), _METHODS[method], float(rtol),
+                float(atol))
+        n_rows, n_ev, status = call(_call_kernel, info, pk, P, model, x, zhat, opts, mu, times, arrivals, s_off, R, E,
+                                    underflow, info)
     except ValueError as err:
         msg = str(err)
         if not msg.startswith("nqcs-shape: "):
@@ -79,6 +81,9 @@ def run(model, t_final, x0, zhat0, schedules, *, max_step=1e-3, max_norm=1e8, st
     return {"arrays": rows, "event_arrays": events, "status": int(status), "x_final": x,
             "t_end": float(info[0]), "j_end": int(info[1]), "max_eta": float(info[3]), "mu_underflow": [None if math.isnan(u) else float(u) for u in underflow]}
 
+
+#: The kernel's integration methods.
+_METHODS = {"rk4": 0, "rk45": 1}
 
 #: Runs with more sampling instants than this go to a worker thread (see :func:`_interruptible`).
 _THREAD_SAMPLES = 20_000
@@ -139,9 +144,8 @@ def _shape_message(model, which):
             "the run (it had the right length at t = 0); the compiled engine stops rather than read past it")
 
 
-def _call_kernel(pk, P, model, x, zhat, t_final, max_step, max_norm, store_every, mu, times, arrivals, s_off, R, E,
-                 underflow, info):
+def _call_kernel(pk, P, model, x, zhat, opts, mu, times, arrivals, s_off, R, E, underflow, info):
     return pk["kernel"](
-        P, pk["HP"], pk["S"].copy(), model.n_p, model.n_r, model.mask, x, zhat, mu,
-        (float(t_final), float(max_step), float(max_norm), int(store_every)), tuple(pk[k] for k in TABLES),
-        (times, arrivals, s_off), tuple(R[k] for k in ROWS), tuple(E[k] for k in EVENTS), underflow, info)
+        P, pk["HP"], pk["S"].copy(), model.n_p, model.n_r, model.mask, x, zhat, mu, opts,
+        tuple(pk[k] for k in TABLES), (times, arrivals, s_off), tuple(R[k] for k in ROWS), tuple(E[k] for k in EVENTS),
+        underflow, info)

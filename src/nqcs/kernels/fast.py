@@ -283,18 +283,122 @@ def rk4(rhs, sig, P, mask, t0, t1, x, zhat, max_step, max_norm, k1, k2, k3, k4, 
     return t1, True
 
 
+# -- Dormand-Prince 5(4): error-controlled steps, every flow ending exactly at the next event -------------
+# (the coefficients and the step-size rule of Dormand & Prince 1980 / Hairer, Norsett & Wanner II.4, as in
+# SciPy's RK45; nqcs.kernels.reference._rk45 is the same algorithm operation by operation)
+_C2, _C3, _C4, _C5 = 1 / 5, 3 / 10, 4 / 5, 8 / 9
+_A21 = 1 / 5
+_A31, _A32 = 3 / 40, 9 / 40
+_A41, _A42, _A43 = 44 / 45, -56 / 15, 32 / 9
+_A51, _A52, _A53, _A54 = 19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729
+_A61, _A62, _A63, _A64, _A65 = 9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656
+_B1, _B3, _B4, _B5, _B6 = 35 / 384, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84
+_E1, _E3, _E4, _E5, _E6, _E7 = -71 / 57600, 71 / 16695, -71 / 1920, 17253 / 339200, -22 / 525, 1 / 40
+
+
+@njit(inline="always")
+def rk45(rhs, P, mask, t0, t1, x, zhat, hbox, rtol, atol, max_step, max_norm, K, xt, xn, z, cin):
+    """Integrate from ``t0`` to exactly ``t1``; ``hbox[0]``: the step carried across events (NaN: choose one).
+
+    Returns ``(t reached, ok)``; ``ok`` is False when the state diverged or the step size underflowed.
+    """
+    nx = x.size
+    k1, k2, k3, k4, k5, k6, k7 = K[0], K[1], K[2], K[3], K[4], K[5], K[6]
+    rhs(t0, x, zhat, mask, P, k1, z, cin)
+    h = hbox[0]
+    if math.isnan(h):                          # the first flow: Hairer's starting step (SciPy's select_initial_step)
+        d0 = 0.0
+        d1 = 0.0
+        for i in range(nx):
+            sc = atol + abs(x[i]) * rtol
+            q0 = x[i] / sc
+            q1 = k1[i] / sc
+            d0 += q0 * q0
+            d1 += q1 * q1
+        d0 = math.sqrt(d0 / nx)
+        d1 = math.sqrt(d1 / nx)
+        h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+        h0 = min(h0, t1 - t0)
+        for i in range(nx):
+            xt[i] = x[i] + h0 * k1[i]
+        rhs(t0 + h0, xt, zhat, mask, P, k2, z, cin)
+        d2 = 0.0
+        for i in range(nx):
+            sc = atol + abs(x[i]) * rtol
+            q2 = (k2[i] - k1[i]) / sc
+            d2 += q2 * q2
+        d2 = math.sqrt(d2 / nx) / h0
+        if d1 <= 1e-15 and d2 <= 1e-15:
+            h1 = max(1e-6, h0 * 1e-3)
+        else:
+            h1 = (0.01 / max(d1, d2)) ** (1 / 5)
+        h = min(100 * h0, h1)
+    t = t0
+    rejected = False
+    while t < t1:
+        h = min(h, max_step)
+        if h < 1e-14 * max(abs(t), 1.0):
+            return t, False                    # the step size underflowed: the flow cannot go on
+        last = t + h >= t1 or t1 - (t + h) < 1e-12 * (t1 - t0)
+        hs = t1 - t if last else h
+        for i in range(nx):
+            xt[i] = x[i] + hs * (_A21 * k1[i])
+        rhs(t + _C2 * hs, xt, zhat, mask, P, k2, z, cin)
+        for i in range(nx):
+            xt[i] = x[i] + hs * (_A31 * k1[i] + _A32 * k2[i])
+        rhs(t + _C3 * hs, xt, zhat, mask, P, k3, z, cin)
+        for i in range(nx):
+            xt[i] = x[i] + hs * (_A41 * k1[i] + _A42 * k2[i] + _A43 * k3[i])
+        rhs(t + _C4 * hs, xt, zhat, mask, P, k4, z, cin)
+        for i in range(nx):
+            xt[i] = x[i] + hs * (_A51 * k1[i] + _A52 * k2[i] + _A53 * k3[i] + _A54 * k4[i])
+        rhs(t + _C5 * hs, xt, zhat, mask, P, k5, z, cin)
+        for i in range(nx):
+            xt[i] = x[i] + hs * (_A61 * k1[i] + _A62 * k2[i] + _A63 * k3[i] + _A64 * k4[i] + _A65 * k5[i])
+        rhs(t + hs, xt, zhat, mask, P, k6, z, cin)
+        for i in range(nx):
+            xn[i] = x[i] + hs * (_B1 * k1[i] + _B3 * k3[i] + _B4 * k4[i] + _B5 * k5[i] + _B6 * k6[i])
+        rhs(t + hs, xn, zhat, mask, P, k7, z, cin)
+        err = 0.0
+        for i in range(nx):
+            sc = atol + max(abs(x[i]), abs(xn[i])) * rtol
+            ei = hs * (_E1 * k1[i] + _E3 * k3[i] + _E4 * k4[i] + _E5 * k5[i] + _E6 * k6[i] + _E7 * k7[i])
+            q = ei / sc
+            err += q * q
+        err = math.sqrt(err / nx)
+        if err < 1.0:
+            fac = 10.0 if err == 0.0 else min(10.0, 0.9 * err ** -0.2)
+            if rejected:
+                fac = min(1.0, fac)
+            t = t1 if last else t + hs
+            for i in range(nx):
+                x[i] = xn[i]
+                k1[i] = k7[i]                  # first same as last
+            if _bad(x, max_norm):
+                hbox[0] = h
+                return t, False
+            # the step carried on: grown from the step taken, or the one proposed before it was cut to t1
+            h = max(hs * fac, h) if last else hs * fac
+            rejected = False
+        else:
+            h = hs * max(0.2, 0.9 * err ** -0.2)
+            rejected = True
+    hbox[0] = h
+    return t1, True
+
 
 @njit
 def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x, zhat, mu, opts, tab, sched, R, E,
                  underflow, info):
     """The hybrid loop of eq (13); fills the row and event buffers; returns ``(n_rows, n_events, status)``.
 
-    ``opts = (t_final, max_step, max_norm, store_every)``; ``tab``: the tables named in :data:`TABLES`;
+    ``opts = (t_final, max_step, max_norm, store_every, method, rtol, atol)`` (method 0: RK4 in equal steps
+    of at most ``max_step``; 1: Dormand-Prince 5(4) with ``rtol``/``atol``, steps at most ``max_step``); ``tab``: the tables named in :data:`TABLES`;
     ``sched = (sampling instants, arrival instants, offsets per network)``; ``R`` and ``E``: the buffers
     named in :data:`ROWS` and :data:`EVENTS`. ``info`` holds ``(-, -, -, -, 2 n_y, n_y, n_u)`` on entry
     and receives ``t, j`` and ``max |eta|`` in entries 0, 1 and 3 (the network of an error in 2).
     """
-    t_final, max_step, max_norm, store_every = opts
+    t_final, max_step, max_norm, store_every, method, rtol, atol = opts
     (gidx, g_off, nd_lo, nd_hi, nd_off, q_kind, q_n, q_m, z_omega, z_min, z_out, proto, trig, t_gamma, t_rho, t_lam,
      t_omega, w_code, w_bits, phi_code, eta_p, eta_r, eta_off, pair_p, pair_r, pair_off, tau0) = tab
     times, arrivals, s_off = sched
@@ -308,6 +412,9 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     k3 = np.empty(nx)
     k4 = np.empty(nx)
     xt = np.empty(nx)
+    K = np.empty((7, nx))              # the Dormand-Prince stages (method 1)
+    xn = np.empty(nx)
+    hbox = np.full(1, np.nan)          # the step carried across events (method 1)
     z = np.empty(nz)
     cin = np.empty(int(info[4]))       # the controller input (y^_p, y^_r): 2 n_y entries
     m_all = np.zeros(nz)
@@ -400,7 +507,11 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
             break
         t_stop = min(te, t_final)
         if t_stop > t:
-            tt, ok = rk4(rhs, sig, P, mask, t, t_stop, x, zhat, max_step, max_norm, k1, k2, k3, k4, xt, z, cin)
+            if method == 0:
+                tt, ok = rk4(rhs, sig, P, mask, t, t_stop, x, zhat, max_step, max_norm, k1, k2, k3, k4, xt, z, cin)
+            else:
+                tt, ok = rk45(rhs, P, mask, t, t_stop, x, zhat, hbox, rtol, atol, max_step, max_norm, K, xt, xn, z,
+                              cin)
             t = tt
             z_ok = False
             # store after the flow

@@ -55,6 +55,63 @@ def _rk4(model, t0, t1, x, zhat, max_step, max_norm):
     return t1, x, True
 
 
+def _rk45(model, t0, t1, x, zhat, hbox, rtol, atol, max_step, max_norm):
+    """Dormand-Prince 5(4) from ``t0`` to exactly ``t1``, as :func:`nqcs.kernels.fast.rk45` (the same operations in
+    the same order, sums left to right); ``hbox[0]`` is the step carried across events (NaN: choose one)."""
+    from .fast import (_A21, _A31, _A32, _A41, _A42, _A43, _A51, _A52, _A53, _A54, _A61, _A62, _A63, _A64, _A65, _B1,
+                       _B3, _B4, _B5, _B6, _C2, _C3, _C4, _C5, _E1, _E3, _E4, _E5, _E6, _E7)
+
+    def f(t, y):
+        return rhs(model, t, y, zhat)
+
+    def rms(v):
+        return math.sqrt(sum((v * v).tolist()) / v.size)
+
+    k1 = f(t0, x)
+    h = hbox[0]
+    if math.isnan(h):
+        sc = atol + np.abs(x) * rtol
+        d0, d1 = rms(x / sc), rms(k1 / sc)
+        h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+        h0 = min(h0, t1 - t0)
+        k2 = f(t0 + h0, x + h0 * k1)
+        d2 = rms((k2 - k1) / sc) / h0
+        h1 = max(1e-6, h0 * 1e-3) if (d1 <= 1e-15 and d2 <= 1e-15) else (0.01 / max(d1, d2)) ** (1 / 5)
+        h = min(100 * h0, h1)
+    t, rejected = t0, False
+    while t < t1:
+        h = min(h, max_step)
+        if h < 1e-14 * max(abs(t), 1.0):
+            return t, x, False
+        last = t + h >= t1 or t1 - (t + h) < 1e-12 * (t1 - t0)
+        hs = t1 - t if last else h
+        k2 = f(t + _C2 * hs, x + hs * (_A21 * k1))
+        k3 = f(t + _C3 * hs, x + hs * (_A31 * k1 + _A32 * k2))
+        k4 = f(t + _C4 * hs, x + hs * (_A41 * k1 + _A42 * k2 + _A43 * k3))
+        k5 = f(t + _C5 * hs, x + hs * (_A51 * k1 + _A52 * k2 + _A53 * k3 + _A54 * k4))
+        k6 = f(t + hs, x + hs * (_A61 * k1 + _A62 * k2 + _A63 * k3 + _A64 * k4 + _A65 * k5))
+        xn = x + hs * (_B1 * k1 + _B3 * k3 + _B4 * k4 + _B5 * k5 + _B6 * k6)
+        k7 = f(t + hs, xn)
+        sc = atol + np.maximum(np.abs(x), np.abs(xn)) * rtol
+        err = rms(hs * (_E1 * k1 + _E3 * k3 + _E4 * k4 + _E5 * k5 + _E6 * k6 + _E7 * k7) / sc)
+        if err < 1.0:
+            fac = 10.0 if err == 0.0 else min(10.0, 0.9 * err ** -0.2)
+            if rejected:
+                fac = min(1.0, fac)
+            t = t1 if last else t + hs
+            x, k1 = xn, k7
+            if _bad(x, max_norm):
+                hbox[0] = h
+                return t, x, False
+            h = max(hs * fac, h) if last else hs * fac
+            rejected = False
+        else:
+            h = hs * max(0.2, 0.9 * err ** -0.2)
+            rejected = True
+    hbox[0] = h
+    return t1, x, True
+
+
 def _dop853(model, t0, t1, x, zhat, rtol, atol, max_norm):
     from scipy.integrate import solve_ivp
 
@@ -137,10 +194,14 @@ def run(model, t_final, x0, zhat0, schedules, *, method="rk4", max_step=1e-3, rt
         rows.append((t, j, x.copy(), zh, zh - z, z, mu.copy(), [n.tau(t) for n in nets],
                      [n.kappa for n in nets], [n.b for n in nets], m_all.copy()))
 
+    hbox = [math.nan]                # rk45: the step carried across events
+
     def flow(t0, t1):
         nonlocal x
         if method == "rk4":
             tt, x, ok = _rk4(model, t0, t1, x, zhat, max_step, max_norm)
+        elif method == "rk45":
+            tt, x, ok = _rk45(model, t0, t1, x, zhat, hbox, rtol, atol, max_step, max_norm)
         else:
             tt, x, ok = _dop853(model, t0, t1, x, zhat, rtol, atol, max_norm)
         return tt, ok
