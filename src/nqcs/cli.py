@@ -280,8 +280,6 @@ def design(
 
         raise typer.Exit(design_lmi(lmi, out, console, varrho0=varrho0, varrho1=varrho1))
 
-    import json
-
     from . import design as dz
 
     try:
@@ -323,9 +321,9 @@ def design(
     console.print(Text(fragment), highlight=False)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        from .fileio import write_text
+        from .fileio import write_json, write_text
 
-        write_text(out / "design.json", json.dumps(results, indent=2))
+        write_json(out / "design.json", results)
         write_text(out / "scenario_fragment.toml", fragment)
         _tradeoff_figure(out / "tradeoff.png", results)
         console.print(Text(f"wrote {out / 'design.json'}, {out / 'tradeoff.png'} and {out / 'scenario_fragment.toml'}"))
@@ -381,6 +379,7 @@ def _print_design(console, results):
 
 
 def _tradeoff_figure(path, results):
+    from .fileio import save_figure
     from .plotting import _plt
 
     plt = _plt()
@@ -407,7 +406,7 @@ def _tradeoff_figure(path, results):
     if drawn:
         ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 

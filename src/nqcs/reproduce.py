@@ -11,7 +11,6 @@ computed; the paper's are shown beside them under ``"paper"`` only.
 """
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import dataclass
@@ -23,7 +22,7 @@ import numpy as np
 from .claims import CLAIMS, evaluate_claims
 from .examples import robot_arms as ra
 from .simulate import simulate
-from .fileio import write_text
+from .fileio import save_figure, write_json, write_text
 
 __all__ = ["ReproduceOptions", "run_case", "reproduce", "CASE_IDS", "RHO_SWEEP", "VARIANTS", "network_tracking"]
 
@@ -141,7 +140,7 @@ def _case_figure(path, case, runs, primary):
     axes[3].set_title(f"{primary}: {axes[3].get_title()}", fontsize=7)
     fig.suptitle(f"{case['paper_figure']} counterpart: {case['protocol']}, T = {case['T']}, Delta = {case['Delta']}")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -180,7 +179,7 @@ def _sweep_figure(path, sweep, tt_fraction=1.0):
     fig.suptitle("The ETM across its certified gain range rho_i in (0, rho_bar_i) (eq 25-27)")
     fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -302,7 +301,7 @@ def reproduce(out: Path | str, opts: ReproduceOptions = ReproduceOptions(),
                            for cid in CASE_IDS] for rd in readings}
         table = {"reading": readings[0], "cases": by_reading[readings[0]], "paper": ra.PAPER_TABLE1,
                  "alternatives": [{"reading": rd, **VARIANTS[rd], "cases": by_reading[rd]} for rd in readings[1:]]}
-        write_text(out / "table1.json", json.dumps(table, indent=2))
+        write_json(out / "table1.json", table)
         write_text(out / "table1.md", "# Table 1 counterpart\n\n" + _md_table(by_reading, ra.PAPER_TABLE1) + "\n")
         route = [rd for rd in readings if VARIANTS[rd]["uf_over_network"] == VARIANTS[readings[0]]["uf_over_network"]]
         for key in ("rr", "tod"):
@@ -316,13 +315,13 @@ def reproduce(out: Path | str, opts: ReproduceOptions = ReproduceOptions(),
         emp = {key: f.result() for key, f in f_emp.items()}
         echo(f"empirical MASP by bisection: {sum(len(e['points']) for e in emp.values())} runs done after "
              f"{time.perf_counter() - t_start:.1f} s")
-    write_text(out / "rho_sweep.json", json.dumps({"rho_fractions": list(opts.rho_sweep), "runs": sweep}, indent=2))
+    write_json(out / "rho_sweep.json", {"rho_fractions": list(opts.rho_sweep), "runs": sweep})
     _sweep_figure(out / "rho_sweep.png", sweep)
     claims = []
     for rd in readings:
         claims += evaluate_claims(by_reading[rd], [s for s in sweep if s["reading"] == rd], reading=rd,
                                   track_tol=opts.track_tol)
-    write_text(out / "claims.json", json.dumps(claims, indent=2))
+    write_json(out / "claims.json", claims)
     for c in claims:
         echo(f"claim {c['claim']} ({c['reading']}): {'holds' if c['holds'] else 'FAILS'}")
     design_md = design_report.write(out, design, checks, emp, opts)
@@ -331,7 +330,7 @@ def reproduce(out: Path | str, opts: ReproduceOptions = ReproduceOptions(),
                 "etm_constants": {p: ra.etm_constants(p, opts.rho_fraction) for p in ("rr", "tod")},
                 "elapsed_s": time.perf_counter() - t_start,
                 "summaries": {f"{cid} ({rd})": res.summary() for (cid, rd), (_, res) in results.items()}}
-    write_text(out / "run.json", json.dumps(run_info, indent=2, default=_json_default))
+    write_json(out / "run.json", run_info, default=_json_default)
     write_text(out / "report.md", _report(by_reading, sweep, claims, results, opts, timings) + design_md)
     return table
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fileio import write_text
+from ..fileio import save_figure, write_json, write_text
 
 __all__ = ["design_lmi", "study", "PROTOCOLS"]
 
@@ -230,7 +230,7 @@ def _figure(path, doc):
             ax.text(0.5, 0.5, "no certified curve", transform=ax.transAxes, ha="center")
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -347,7 +347,7 @@ def design_lmi(path: Path, out: Path | None, console, *, empirical: bool = True,
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        write_text(out / "lmi.json", json.dumps(doc, indent=2, default=_json_default))
+        write_json(out / "lmi.json", doc, default=_json_default)
         write_text(out / "lmi.md", _markdown(doc, path))
         _figure(out / "tradeoff_lmi.png", doc)
         write_text(out / "scenario_fragment.toml", _fragment(doc, sc))

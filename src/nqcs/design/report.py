@@ -7,12 +7,11 @@ shown beside them.
 """
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 from . import theorem1 as design
-from ..fileio import write_text
+from ..fileio import save_figure, write_json
 from ..examples import robot_arms as ra
 
 __all__ = ["compute", "check_plan", "write", "PROTOCOLS"]
@@ -133,7 +132,7 @@ def _tradeoff_plot(path, designed):
     axes[0].set_ylabel("MASP T_i (nqcs: largest certified; x: printed)")
     fig.suptitle("Theorem 1: MASP-MAD trade-off (eq 28-29)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -154,7 +153,7 @@ def _empirical_plot(path, emp):
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -173,7 +172,7 @@ def write(out: Path, designed: dict, checks: list, emp: dict, opts) -> str:
     consts = [{k: r[k] for k in ("protocol", "network", "name", "formula", "computed", "paper", "match", "used",
                                  "conflict")}
               for r in designed["constants"]]
-    write_text(out / "constants.json", json.dumps(consts, indent=2))
+    write_json(out / "constants.json", consts)
     mm = []
     for e in designed["masp_mad"]:
         comp = e["computed"]
@@ -183,10 +182,9 @@ def write(out: Path, designed: dict, checks: list, emp: dict, opts) -> str:
                                                           ("certified", "T", "Delta", "reason", "T_29a",
                                                            "Delta_29b", "lambda_bar", "rho_bar")},
                    "optimized_phi0": e["optimized"], "paper": e["paper"], "gap": e["gap"]})
-    write_text(out / "masp_mad.json", json.dumps(mm, indent=2))
-    write_text(out / "tradeoff.json", json.dumps(
-        [{"protocol": e["protocol"], "network": e["network"], **e["tradeoff"]} for e in designed["masp_mad"]],
-        indent=2))
+    write_json(out / "masp_mad.json", mm)
+    write_json(out / "tradeoff.json",
+               [{"protocol": e["protocol"], "network": e["network"], **e["tradeoff"]} for e in designed["masp_mad"]])
     _tradeoff_plot(out / "tradeoff.png", designed)
     by_proto = {}
     for c in checks:
@@ -194,7 +192,7 @@ def write(out: Path, designed: dict, checks: list, emp: dict, opts) -> str:
     check_doc = {"bound_on_tracking_error": 10.0,
                  "checks": [{"protocol": p, "w_reading": rd, "runs": cs} for (p, rd), cs in by_proto.items()],
                  "empirical_masp": [{**e, "ratio_empirical_over_base": e.get("scale")} for e in emp.values()]}
-    write_text(out / "design_checks.json", json.dumps(check_doc, indent=2))
+    write_json(out / "design_checks.json", check_doc)
     _empirical_plot(out / "empirical_masp.png", emp)
 
     L = ["", "## Theorem 1: constants, MASP and MAD, recomputed", "",
