@@ -462,37 +462,39 @@ def run(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
-    from .scenario import OutputError, ScenarioError, default_out, load_scenario, prepare_out, run_scenario
+    from .scenario import OutputError, RunInterrupted, ScenarioError, default_out, read_scenario, run_scenario
 
     console = _console()
     try:
-        sc, _ = load_scenario(scenario)
+        loaded = read_scenario(scenario)          # read once: the file may be the folder's own scenario.toml
     except ScenarioError as err:
         _print_errors(console, err)
         raise typer.Exit(2)
+    except KeyboardInterrupt:
+        console.print(Text("interrupted before anything was written", style="yellow"))
+        raise typer.Exit(130)
+    sc = loaded[0]
     out = out or default_out(sc)
-    try:
-        prepare_out(out, overwrite)
-    except OutputError as err:
-        console.print(Text(str(err), style="red"))
-        raise typer.Exit(2)
     horizon = sc.simulation.horizon
     try:
         with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("t = {task.completed:.3g}"),
                       TimeElapsedColumn(), console=console, transient=True) as prog:
             tasks = [prog.add_task(f"seed {s}", total=horizon) for s in sc.simulation.seeds]
             summary = run_scenario(scenario, out, progress=lambda k, t: prog.update(tasks[k], completed=t),
-                                   overwrite=True)
-    except KeyboardInterrupt:
-        import json as _json
-
-        done = _json.loads((out / "summary.json").read_text()).get("seeds_done", [])
-        console.print(f"[yellow]interrupted: {out}/ holds the seeds {done} that finished; its summary.json says "
-                      "complete = false[/yellow]")
+                                   overwrite=overwrite, loaded=loaded)
+    except OutputError as err:
+        console.print(Text(str(err), style="red"))
+        raise typer.Exit(2)
+    except KeyboardInterrupt as err:
+        if isinstance(err, RunInterrupted) and err.written:
+            console.print(Text(f"interrupted: {out}/ holds the seeds {err.seeds_done} that finished; its summary.json "
+                               'says "state": "interrupted", "complete": false', style="yellow"))
+        else:
+            console.print(Text(f"interrupted before anything was written to {out}/", style="yellow"))
         raise typer.Exit(130)
     except Exception as err:  # noqa: BLE001 - a user function that raises during the run, a full disk, ...
         console.print(Text(f"the run failed: {type(err).__name__}: {err}", style="red"))
-        console.print(f"{out}/summary.json says state = failed and lists the seeds that finished")
+        console.print(Text(f'{out}/summary.json says "state": "failed" and lists the seeds that finished'))
         raise typer.Exit(1)
     table = Table(title=f"{sc.name}: {len(summary['runs'])} run(s)")
     for col in ("seed", "status", "network", "samples", "transmissions", "saturations", "final |y_p-y_r|",

@@ -31,7 +31,8 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, ValidationError, field_validator
 
-__all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "build_system", "run_scenario"]
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "read_scenario", "parse_scenario", "build_system",
+           "run_scenario", "RunInterrupted"]
 
 
 class ScenarioError(ValueError):
@@ -696,6 +697,16 @@ def _parse(text, source):
 
 def load_scenario(path):
     """Read and validate a scenario file; return ``(Scenario, NetworkedSystem)``."""
+    sc, system, _ = read_scenario(path)
+    return sc, system
+
+
+def read_scenario(path):
+    """Read and validate a scenario file once; return ``(Scenario, NetworkedSystem, text)``.
+
+    The text is what :func:`run_scenario` copies into the run folder: with it in memory, the
+    file itself may be the folder's own ``scenario.toml`` (a run redone in place).
+    """
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -706,7 +717,8 @@ def load_scenario(path):
     except UnicodeDecodeError as err:
         raise ScenarioError(str(path), [f"not a text file in UTF-8 (a TOML scenario must be): byte {err.start} is "
                                         f"{data[err.start:err.start + 1]!r}"]) from None
-    return parse_scenario(text, str(path), base_dir=path.parent)
+    sc, system = parse_scenario(text, str(path), base_dir=path.parent)
+    return sc, system, text
 
 
 def _versions() -> dict:
@@ -739,27 +751,47 @@ def default_out(sc) -> Path:
     return Path("out") / safe_folder_name(sc.name)
 
 
-def prepare_out(out, overwrite: bool = False) -> Path:
-    """Check (and, with ``overwrite``, clear what a run owns in) the output folder; raise :class:`OutputError`."""
-    out = Path(out)
+def _entry(p: Path) -> Path:
+    """``p`` as one directory entry: its folder resolved, its own name kept (a link is not followed)."""
+    p = Path(p)
+    return Path(p.parent).resolve() / p.name
+
+
+def _plan_out(out: Path, overwrite: bool, keep=None) -> list[Path]:
+    """The checks of :func:`prepare_out`, with no side effect; returns the files a run would replace."""
     if out.exists() and not out.is_dir():
         raise OutputError(f"--out {out}: is a file, not a folder")
-    if out.is_dir():
-        owned = ([out / f for f in RUN_FILES] + sorted((out / "results").glob("seed_*.npz"))
-                 + sorted(out.glob(".*.part")) + sorted((out / "results").glob(".*.part")))   # left by a killed run
-        present = [f for f in owned if f.exists()]
+    if not out.is_dir():
+        return []
+    owned = ([out / f for f in RUN_FILES] + sorted((out / "results").glob("seed_*.npz"))
+             + sorted(out.glob(".*.part")) + sorted((out / "results").glob(".*.part")))   # left by a killed run
+    present = [f for f in owned if f.exists() or f.is_symlink()]
+    for f in present:
+        if f.is_dir():
+            raise OutputError(f"--out {out}: {f.relative_to(out)} is a folder where the run writes a file; "
+                              "remove it or choose another folder")
+    others = [f for f in out.iterdir() if f not in owned and f.name != "results"]
+    if not (present or others):
+        return []
+    if not overwrite:
+        raise OutputError(f"--out {out}: the folder is not empty ({len(present) + len(others)} entries, e.g. "
+                          f"{(present + others)[0].name}); pass --overwrite to replace a previous run's "
+                          "files, or choose another folder")
+    if keep is not None:
+        inputs = {_entry(keep)}
         for f in present:
-            if f.is_dir():
-                raise OutputError(f"--out {out}: {f.relative_to(out)} is a folder where the run writes a file; "
-                                  "remove it or choose another folder")
-        others = [f for f in out.iterdir() if f not in owned and f.name != "results"]
-        if present or others:
-            if not overwrite:
-                raise OutputError(f"--out {out}: the folder is not empty ({len(present) + len(others)} entries, e.g. "
-                                  f"{(present + others)[0].name}); pass --overwrite to replace a previous run's "
-                                  "files, or choose another folder")
-            for f in present:
-                f.unlink()
+            if _entry(f) in inputs and f.name != "scenario.toml":
+                raise OutputError(f"--out {out}: the scenario file {keep} is the run folder's {f.relative_to(out)}, "
+                                  "which the run replaces; copy it out of the folder first")
+    return present
+
+
+def _clear_out(out: Path, present, keep=None) -> None:
+    """Remove a previous run's files (never the input file ``keep``), create ``results/``, check it is writable."""
+    spared = {_entry(keep)} if keep is not None else set()
+    for f in present:
+        if _entry(f) not in spared:         # the input scenario.toml is replaced by its own text, not deleted
+            f.unlink()
     try:
         (out / "results").mkdir(parents=True, exist_ok=True)
         probe = out / ".nqcs-write-test"
@@ -767,47 +799,81 @@ def prepare_out(out, overwrite: bool = False) -> Path:
         probe.unlink()
     except OSError as err:
         raise OutputError(f"--out {out}: cannot write there ({err.strerror})") from None
+
+
+def prepare_out(out, overwrite: bool = False, *, keep=None) -> Path:
+    """Check (and, with ``overwrite``, clear what a run owns in) the output folder; raise :class:`OutputError`.
+
+    ``keep``: the input scenario file; it is never deleted (where it is the folder's own
+    ``scenario.toml``, the run writes its text back; any other file of the run is refused).
+    """
+    out = Path(out)
+    _clear_out(out, _plan_out(out, overwrite, keep), keep)
     return out
 
 
-def run_scenario(path, out, *, progress=None, echo=None, overwrite: bool = False) -> dict:
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`run_scenario`; ``out`` is the folder, ``written`` whether it was touched (its
+    ``summary.json`` then says ``state = "interrupted"``), ``seeds_done`` the seeds whose results it holds."""
+
+    def __init__(self, out, written: bool, seeds_done):
+        super().__init__()
+        self.out, self.written, self.seeds_done = Path(out), written, list(seeds_done)
+
+
+def run_scenario(path, out, *, progress=None, echo=None, overwrite: bool = False, loaded=None) -> dict:
     """Simulate a scenario file (every seed) and write the run folder; returns the summary.
 
     The folder holds ``scenario.toml`` (the file as given), ``resolved.json`` (every parameter,
     defaults included), ``meta.json`` (versions, seeds, engine), ``results/seed_<k>.npz``,
     ``summary.json`` and ``report.html``. ``progress(k, t)`` is called with the seed index and
-    the simulated time. Every file is written atomically; ``summary.json`` says ``"complete":
-    true`` only once every seed ran, and an interrupted run (Ctrl-C) leaves ``"complete": false``
-    with the seeds that finished. A folder with files in it is refused unless ``overwrite``.
+    the simulated time. Every file is written atomically; ``summary.json`` is written first, the
+    moment the folder is prepared, and says ``"complete": true`` only once every seed ran: an
+    interrupted run (Ctrl-C, raised as :class:`RunInterrupted`) leaves
+    ``"state": "interrupted"`` with the seeds that finished, a failed one ``"state": "failed"`` and
+    the error. A folder with files in it is refused unless ``overwrite``; the input file is never
+    deleted (``nqcs run o/scenario.toml --out o --overwrite`` redoes a run in place).
+    ``loaded``: what :func:`read_scenario` returned for ``path``, so that the file is read once.
     """
     from .fileio import write_json, write_text
     from .report import write_report
     from .simulate import simulate
 
-    path = Path(path)
-    sc, system = load_scenario(path)              # raises before anything is written
-    text = path.read_bytes().decode("utf-8")
-    out = prepare_out(out, overwrite)
-    write_text(out / "scenario.toml", text)
-    write_json(out / "resolved.json", sc.model_dump(mode="json"), default=str)
+    path, out = Path(path), Path(out)
+    sc, system, text = loaded if loaded is not None else read_scenario(path)   # raises before anything is written
+    present = _plan_out(out, overwrite, keep=path)                             # so does this
     sim = sc.simulation
     runs = []
-    meta = {"scenario": sc.name, "source": str(path), "seeds": list(sim.seeds), "versions": _versions(),
-            "engines": []}
+    meta = {"scenario": sc.name, "source": str(path), "seeds": list(sim.seeds), "engines": []}
 
-    def finish(state):
+    def finish(state, error=None):
         meta["engines"] = sorted({r["engine"] for r in runs})
         meta["engine_info"] = {str(r["seed"]): r.get("engine_info") for r in runs}
         meta["state"] = state
-        write_json(out / "meta.json", meta)
         summary = {"scenario": sc.name, "runs": runs, "complete": state == "complete", "state": state,
                    "seeds_done": [r["seed"] for r in runs],
                    "success": state == "complete" and all(r["status"] == "success" for r in runs)}
-        write_json(out / "summary.json", summary, default=float)
+        if error is not None:
+            summary["error"] = meta["error"] = error
+        write_json(out / "summary.json", summary, default=float)     # first: the folder says what it holds
+        write_json(out / "meta.json", meta)
         return summary
 
-    finish("running")
+    def mark(state, error=None):
+        try:
+            finish(state, error)
+        except OSError:                    # a folder that cannot take it: the original error is what matters
+            pass
+
+    touched = False
     try:
+        touched = True
+        _clear_out(out, present, keep=path)
+        finish("running")
+        write_text(out / "scenario.toml", text)
+        write_json(out / "resolved.json", sc.model_dump(mode="json"), default=str)
+        meta["versions"] = _versions()
+        finish("running")
         for k, seed in enumerate(sim.seeds):
             cb = (lambda t, k=k: progress(k, t)) if progress else None
             res = simulate(system, sim.horizon, xp0=sc.initial.xp0, xr0=sc.initial.xr0, xc0=sc.initial.xc0,
@@ -825,10 +891,14 @@ def run_scenario(path, out, *, progress=None, echo=None, overwrite: bool = False
                 echo(s)
         summary = finish("complete")
         write_report(out)
+    except OutputError:
+        raise                                     # the folder could not be prepared: nothing written
     except KeyboardInterrupt:
-        finish("interrupted")
-        raise
-    except Exception:
-        finish("failed")
+        if touched and out.is_dir():              # from its first change on, the folder says it was interrupted
+            mark("interrupted")
+        raise RunInterrupted(out, (out / "summary.json").is_file() if touched else False,
+                             [r["seed"] for r in runs]) from None
+    except Exception as err:
+        mark("failed", f"{type(err).__name__}: {err}")
         raise
     return summary
