@@ -9,13 +9,18 @@ from rich.text import Text  # plain text for messages that may hold brackets (pa
 
 
 def _console():
-    """A rich console that never breaks a message into lines, and gives tables room when not on a terminal."""
+    """A rich console that never breaks a message into lines, and gives tables room when not on a terminal.
+
+    Markup and emoji codes are off: every string it prints (messages, table cells and titles) is plain
+    text, so a user's name like ``net[/red]`` or ``:smile:`` is shown as written; styles come from
+    :class:`rich.text.Text` only.
+    """
     import sys
 
     from rich.console import Console
 
     on_tty = sys.stdout.isatty()
-    return Console(soft_wrap=True, width=None if on_tty else 200)
+    return Console(soft_wrap=True, width=None if on_tty else 200, markup=False, emoji=False)
 
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
@@ -40,16 +45,16 @@ def reproduce(
 
     console = _console()
     if not 0.0 <= rho_fraction < 1.0:
-        console.print(f"[red]--rho-fraction={rho_fraction} must lie in [0, 1) (rho_i < rho_bar_i, eq 27)[/red]")
+        console.print(Text(f"--rho-fraction={rho_fraction} must lie in [0, 1) (rho_i < rho_bar_i, eq 27)", style="red"))
         raise typer.Exit(2)
     if not max_step > 0:
-        console.print(f"[red]--max-step={max_step} must be positive[/red]")
+        console.print(Text(f"--max-step={max_step} must be positive", style="red"))
         raise typer.Exit(2)
     if not 0.0 < horizon_scale <= 1.0:
-        console.print(f"[red]--horizon-scale={horizon_scale} must lie in (0, 1][/red]")
+        console.print(Text(f"--horizon-scale={horizon_scale} must lie in (0, 1]", style="red"))
         raise typer.Exit(2)
     if workers < 0 or not track_tol > 0:
-        console.print(f"[red]--workers={workers} must be >= 0 and --track-tol={track_tol} positive[/red]")
+        console.print(Text(f"--workers={workers} must be >= 0 and --track-tol={track_tol} positive", style="red"))
         raise typer.Exit(2)
     _reproduce(out, ReproduceOptions(rho_fraction=rho_fraction, max_step=max_step, horizon_scale=horizon_scale,
                                      workers=workers or None, track_tol=track_tol), echo=console.print)
@@ -346,10 +351,10 @@ def _print_design(console, results):
     t1 = Table(title="Theorem 1 (eq 26-29) at the given phi_i0(0), phi_i1(0)")
     for col in ("network", "rho_bar", "lambda_bar", "phi0", "phi1", "T_i (MASP)", "Delta_i (MAD)",
                 "certified / why not"):
-        t1.add_column(col)
+        t1.add_column(col, overflow="fold")  # wrap a long name, never cut it
     t2 = Table(title="The best choice of phi_i0(0), phi_i1(0) (admissible grid, as in tradeoff.png)")
     for col in ("network", "best for", "phi0", "phi1", "T_i (MASP)", "Delta_i (MAD)"):
-        t2.add_column(col)
+        t2.add_column(col, overflow="fold")  # wrap a long name, never cut it
     for r in results:
         if not r["valid_input"]:
             t1.add_row(r["name"], "-", "-", "-", "-", "-", "-", f"invalid input: {r['input_error']}")
@@ -380,7 +385,7 @@ def _print_design(console, results):
 
 def _tradeoff_figure(path, results):
     from .fileio import save_figure
-    from .plotting import _plt
+    from .plotting import _plt, plain
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -391,12 +396,12 @@ def _tradeoff_figure(path, results):
             continue
         pts = [(d, t) for d, t in zip(tr["Delta"], tr["T"]) if t is not None]
         if pts:
-            line, = ax.plot([p[0] for p in pts], [p[1] for p in pts], "-o", ms=3, label=f"{tr['name']}: best phi(0)")
+            line, = ax.plot([p[0] for p in pts], [p[1] for p in pts], "-o", ms=3, label=plain(f"{tr['name']}: best phi(0)"))
             drawn = True
         b = r["bound"]
         if b["certified"]:                      # the table's pair, so that figure and table agree
             ax.plot([b["Delta"]], [b["T"]], "x", ms=8, mew=2, color=line.get_color() if pts else None,
-                    label=f"{tr['name']}: given phi(0)")
+                    label=plain(f"{tr['name']}: given phi(0)"))
             drawn = True
     if not drawn:
         ax.text(0.5, 0.5, "no certified (T, Delta) pair", transform=ax.transAxes, ha="center")
@@ -436,7 +441,7 @@ def validate(scenario: Path = typer.Argument(..., help="Scenario TOML file.")):
         raise typer.Exit(2)
     t = Table(title=f"{sc.name}: valid")
     for col in ("network", "nodes", "protocol", "trigger", "T (MASP)", "Delta (MAD)", "timing"):
-        t.add_column(col)
+        t.add_column(col, overflow="fold")  # wrap a long name, never cut it
     for n in system.networks:
         t.add_row(n.name, ", ".join(f"{nd.name}({'+'.join(nd.signals)})" for nd in n.nodes), n.protocol.name,
                   n.trigger.name, f"{n.T:g}", f"{n.Delta:g}", n.timing.name)
@@ -499,7 +504,7 @@ def run(
     table = Table(title=f"{sc.name}: {len(summary['runs'])} run(s)")
     for col in ("seed", "status", "network", "samples", "transmissions", "saturations", "final |y_p-y_r|",
                 "max |y_p-y_r|"):
-        table.add_column(col)
+        table.add_column(col, overflow="fold")  # wrap a long name, never cut it
     fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
     for r in summary["runs"]:
         for n in r["networks"]:

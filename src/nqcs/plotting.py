@@ -33,6 +33,11 @@ def _has_display():
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+def plain(s) -> str:
+    """A user-supplied name as literal figure text: matplotlib reads ``$...$`` as mathtext (and fails on ``a$^$``)."""
+    return str(s).replace("$", r"\$")
+
+
 def _color(i):
     return _plt().get_cmap("tab10")(i % 10)
 
@@ -49,7 +54,7 @@ def plot_tracking(result, ax, outputs=None, style="-", label_suffix="", alpha=1.
             raise ValueError(f"plot: output {o!r} unknown; the tracking error's components are {list(labels)}")
     idx = range(len(labels)) if outputs is None else [labels.index(o) if isinstance(o, str) else o for o in outputs]
     for k in idx:
-        ax.plot(result.t, eta[:, k], style, lw=0.9, alpha=alpha, label=f"eta.{labels[k]}{label_suffix}")
+        ax.plot(result.t, eta[:, k], style, lw=0.9, alpha=alpha, label=plain(f"eta.{labels[k]}{label_suffix}"))
     ax.set_xlabel("t")
     ax.set_ylabel("tracking error")
     ax.grid(True, alpha=0.3)
@@ -120,7 +125,7 @@ def plot_raster(result, ax, *, window=None):
                 ax.plot(t[inw & ~tx], np.full(int(np.sum(inw & ~tx)), r + 0.5), ls="none", marker="o", ms=2.2,
                         color=_color(i), alpha=0.35)
             ticks.append(r + 0.5)
-            labels.append(f"{net}/{node}: {int(tx.sum())}/{int(sel.sum())}")
+            labels.append(plain(f"{net}/{node}: {int(tx.sum())}/{int(sel.sum())}"))
             r += 1
     ax.set_yticks(ticks)
     ax.set_yticklabels(labels, fontsize=7)
@@ -149,9 +154,9 @@ def plot_cumulative(result, ax):
         S, n = ts.size, tt.size
         share = f" ({100.0 * n / S:.0f}% of samples)" if S else ""
         ax.step(np.r_[0.0, tt, t_end], np.r_[0, np.arange(1, n + 1), n], where="post", color=_color(i), lw=1.3,
-                label=f"{name}: {n} sent{share}")
+                label=plain(f"{name}: {n} sent{share}"))
         ax.step(np.r_[0.0, ts, t_end], np.r_[0, np.arange(1, S + 1), S], where="post", color=_color(i), lw=0.9,
-                ls="--", alpha=0.6, label=f"{name}: {S} sampled")
+                ls="--", alpha=0.6, label=plain(f"{name}: {S} sampled"))
     ax.set_xlim(0.0, t_end)
     ax.set_ylim(bottom=0)
     ax.set_xlabel("t")
@@ -199,7 +204,7 @@ def plot_intervals(result, ax, network):
     i = result._net(network)
     name = result.network_names[i]
     d = np.round(np.diff(result.transmission_times(i)), 9)
-    ax.set_title(f"{name}: inter-transmission times", fontsize=9)
+    ax.set_title(plain(f"{name}: inter-transmission times"), fontsize=9)
     ax.set_xlabel("time between transmissions")
     ax.set_ylabel("count")
     if not d.size:
@@ -220,7 +225,7 @@ def plot_intervals(result, ax, network):
         if ks.size == 1:
             ax.text(0.97, 0.92, f"all {d.size} intervals = {lo}T" if lo != 1 else f"all {d.size} intervals = T",
                     ha="right", va="top", transform=ax.transAxes, fontsize=8)
-        ax.set_title(f"{name}: inter-transmission times (multiples of T = {period:.4g})", fontsize=9)
+        ax.set_title(plain(f"{name}: inter-transmission times (multiples of T = {period:.4g})"), fontsize=9)
     else:
         ax.hist(d, bins=min(40, max(5, d.size // 20)), color=_color(i))
         ax.xaxis.set_major_formatter(ScalarFormatter(useOffset=False))

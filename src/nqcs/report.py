@@ -30,7 +30,7 @@ def _png(fig) -> str:
 
 def figures(res) -> dict:
     """The report's figures of one result, as base64 PNG strings."""
-    from .plotting import _plt, plot_cumulative, plot_intervals, plot_raster
+    from .plotting import _plt, plain, plot_cumulative, plot_intervals, plot_raster
 
     plt = _plt()
     out = {}
@@ -38,7 +38,7 @@ def figures(res) -> dict:
     ny = sum(1 for s in labels if s.startswith("yp."))
     fig, ax = plt.subplots(figsize=(9, 3.4))
     for k in range(ny):
-        ax.plot(res.t, res.z[:, k] - res.z[:, ny + k], lw=0.9, label=f"{labels[k][3:]}: y_p - y_r")
+        ax.plot(res.t, res.z[:, k] - res.z[:, ny + k], lw=0.9, label=plain(f"{labels[k][3:]}: y_p - y_r"))
     ax.set_xlabel("t")
     ax.set_ylabel("tracking error per output")
     ax.grid(True, alpha=0.3)
@@ -69,7 +69,7 @@ def figures(res) -> dict:
         mu = res.mu[:, k]
         ok = mu > 0
         if ok.any():
-            ax.semilogy(res.t[ok], mu[ok], lw=0.9, label=lab)
+            ax.semilogy(res.t[ok], mu[ok], lw=0.9, label=plain(lab))
             drawn = True
     if not drawn:
         ax.text(0.5, 0.5, "no quantized node (mu = 0 throughout)", ha="center", transform=ax.transAxes)

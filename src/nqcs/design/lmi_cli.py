@@ -202,7 +202,7 @@ def _markdown(doc, source) -> str:
 
 
 def _figure(path, doc):
-    from ..plotting import _plt
+    from ..plotting import _plt, plain
 
     plt = _plt()
     names = [n["name"] for n in doc["networks"]]
@@ -223,7 +223,7 @@ def _figure(path, doc):
                             label=f"{proto}: Theorem 1 (varrho={t['inputs']['varrho0']:g})")
         ax.set_xlabel("MAD Delta_i [s]")
         ax.set_ylabel("MATI / MASP T_i [s]")
-        ax.set_title(f"network '{name}': certified interval against delay", fontsize=10)
+        ax.set_title(plain(f"network '{name}': certified interval against delay"), fontsize=10)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
         else:
@@ -311,7 +311,7 @@ def design_lmi(path: Path, out: Path | None, console, *, empirical: bool = True,
             n["protocol"] == proto for n in doc["networks"]) else "") + f": constants from LMIs ({doc['solver']})")
         for col in ("network", "ell", "lambda", "M", "L", "gamma", "MATI CTN2007", "Thm 1: largest T_i",
                     "largest Delta_i", "T_i at the scenario's delay"):
-            table.add_column(col)
+            table.add_column(col, overflow="fold")  # wrap a long name, never cut it
         th = {t["inputs"]["name"]: t for t in e["theorem1"]}
         for n in e["networks"]:
             t = th.get(n["name"], {})
