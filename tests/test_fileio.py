@@ -61,14 +61,14 @@ def test_json_html_and_figures_are_written_atomically(tmp_path, monkeypatch):
 def test_the_run_folders_json_and_report_are_written_atomically(tmp_path, monkeypatch):
     from test_scenario import _two_seeds
 
-    from nqcs.report import write_report
+    from nqcs.report import RunFolderError, write_report
     from nqcs.scenario import run_scenario
 
     out = tmp_path / "o"
     run_scenario(_two_seeds(tmp_path), out)
     before = {f: (out / f).read_bytes() for f in ("report.html", "summary.json")}
     _full_disk(monkeypatch)
-    with pytest.raises(OSError, match="No space left"):
+    with pytest.raises(RunFolderError, match="report.html: cannot write it .No space left"):
         write_report(out)
     monkeypatch.undo()
     assert {f: (out / f).read_bytes() for f in before} == before

@@ -100,3 +100,84 @@ def test_sigint_to_nqcs_run_exits_130_with_a_message_and_an_interrupted_folder(t
     text = output.decode()
     assert p.returncode == 130 and "interrupted:" in text and "Traceback" not in text, text
     assert _state(out)["state"] == "interrupted"
+
+
+@pytest.fixture(scope="module")
+def a_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("run")
+    out = d / "o"
+    S.run_scenario(_two_seeds(d), out)
+    return out
+
+
+@pytest.mark.parametrize("damage, says", [
+    (lambda o: (o / "meta.json").write_text("[1]"), "meta.json: damaged (must be a JSON object, got list)"),
+    (lambda o: (o / "meta.json").write_bytes(b'{"a": "\xff"}'), "meta.json: damaged (not UTF-8 text"),
+    (lambda o: (o / "meta.json").write_text('{"engines": [1]}'), "meta.json: engines = [1]: must be a list of names"),
+    (lambda o: (o / "scenario.toml").write_bytes(b"name = '\xe9'"), "scenario.toml: damaged (not UTF-8 text"),
+    (lambda o: (o / "summary.json").write_bytes(b"\xff\xfe"), "summary.json: damaged (not UTF-8 text"),
+    (lambda o: _edit(o, lambda s: s["runs"][0].update(final_tracking_error="x")),
+     "summary.json: runs[0].final_tracking_error = 'x': must be a number or null"),
+    (lambda o: _edit(o, lambda s: s["runs"][1].update(status=0)), "summary.json: runs[1].status = 0: must be a string"),
+    (lambda o: _edit(o, lambda s: s["runs"][0].update(seed=True)), "runs[0].seed = True: must be a whole number"),
+    (lambda o: _edit(o, lambda s: s.update(scenario=None)), "summary.json: scenario = None: must be a string"),
+    (lambda o: _edit(o, lambda s: s["runs"][0].pop("file")), "summary.json: runs[0].file is missing"),
+    (lambda o: ((o / "report.html").unlink(), (o / "report.html").mkdir()), "report.html: is a folder"),
+])
+def test_report_on_a_damaged_folder_names_the_file_and_field(damage, says, a_run, tmp_path):
+    import shutil
+
+    out = tmp_path / "o"
+    shutil.copytree(a_run, out)
+    damage(out)
+    r = CliRunner().invoke(app, ["report", str(out)])
+    assert r.exit_code == 2 and says in r.output.replace("\n", " ") and "Traceback" not in r.output, r.output
+
+
+def _edit(out, change):
+    doc = json.loads((out / "summary.json").read_text())
+    change(doc)
+    (out / "summary.json").write_text(json.dumps(doc))
+
+
+def _strict(text):
+    return json.loads(text, parse_constant=lambda c: pytest.fail(f"summary.json holds {c}: not standard JSON"))
+
+
+def test_a_huge_initial_state_diverges_into_a_complete_folder_with_a_report(tmp_path):
+    f = tmp_path / "huge.toml"
+    f.write_text(BASE.replace("xp0 = [1.0, 0.0]", "xp0 = [1e308, 1e308]"))
+    r = CliRunner().invoke(app, ["run", str(f), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 1 and "diverged" in r.output and "the run failed" not in r.output, r.output
+    s = _strict((tmp_path / "o" / "summary.json").read_text())
+    assert s["complete"] is True and s["runs"][0]["status"] == "diverged"
+    assert s["runs"][0]["final_tracking_error"] is None                 # NaN, written as null
+    html = (tmp_path / "o" / "report.html").read_text()
+    assert html.count("data:image/png") == 5
+    (tmp_path / "o" / "report.html").unlink()
+    r = CliRunner().invoke(app, ["report", str(tmp_path / "o")])
+    assert r.exit_code == 0 and "final not finite (null in summary.json)" in (tmp_path / "o" / "report.html").read_text()
+
+
+def test_a_failed_run_leaves_a_folder_that_says_so_and_that_report_handles(tmp_path, monkeypatch):
+    import nqcs.report
+
+    f = _two_seeds(tmp_path)
+    real = sys.modules["nqcs.simulate"].simulate
+    calls = []
+
+    def second_fails(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise RuntimeError("disk on fire")
+        return real(*a, **k)
+
+    monkeypatch.setattr(sys.modules["nqcs.simulate"], "simulate", second_fails)
+    r = CliRunner().invoke(app, ["run", str(f), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 1 and "the run failed: RuntimeError: disk on fire" in r.output
+    s = _strict((tmp_path / "o" / "summary.json").read_text())
+    assert s["state"] == "failed" and s["seeds_done"] == [1] and s["error"] == "RuntimeError: disk on fire"
+    monkeypatch.setattr(nqcs.report, "figures", lambda res: 1 / 0)      # a figure that cannot be drawn
+    r = CliRunner().invoke(app, ["report", str(tmp_path / "o")])
+    html = (tmp_path / "o" / "report.html").read_text()
+    assert r.exit_code == 0 and "disk on fire" in html and "could not be drawn: ZeroDivisionError" in html

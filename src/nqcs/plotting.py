@@ -38,6 +38,27 @@ def plain(s) -> str:
     return str(s).replace("$", r"\$")
 
 
+#: Values beyond this magnitude are not drawn: an axis over them overflows (matplotlib's tick locator
+#: fails with "arange: cannot compute length" once its limits, margins included, reach inf).
+PLOT_MAX = 1e300
+
+
+def drawable(y):
+    """``(y, hidden)``: ``y`` as floats with non-finite values and values beyond :data:`PLOT_MAX` as NaN (a gap
+    in the line), and how many were hidden."""
+    y = np.array(y, dtype=float)
+    bad = ~(np.abs(y) <= PLOT_MAX)
+    y[bad] = np.nan
+    return y, int(bad.sum())
+
+
+def note_hidden(ax, hidden):
+    """Say on ``ax`` how many values :func:`drawable` hid."""
+    if hidden:
+        ax.text(0.01, 0.02, f"{hidden} value(s) not finite or beyond {PLOT_MAX:.0e} in magnitude are not drawn",
+                transform=ax.transAxes, ha="left", va="bottom", fontsize=7, color="#b00")
+
+
 def _color(i):
     return _plt().get_cmap("tab10")(i % 10)
 
@@ -48,13 +69,18 @@ def _sampling(result, i):
 
 def plot_tracking(result, ax, outputs=None, style="-", label_suffix="", alpha=1.0):
     """Draw the tracking error components ``eta`` (or a chosen subset) against ``t``."""
-    labels, eta = result.eta_labels, result.eta
+    with np.errstate(over="ignore", invalid="ignore"):
+        labels, eta = result.eta_labels, result.eta
     for o in outputs or ():
         if isinstance(o, str) and o not in labels:
             raise ValueError(f"plot: output {o!r} unknown; the tracking error's components are {list(labels)}")
     idx = range(len(labels)) if outputs is None else [labels.index(o) if isinstance(o, str) else o for o in outputs]
+    hidden = 0
     for k in idx:
-        ax.plot(result.t, eta[:, k], style, lw=0.9, alpha=alpha, label=plain(f"eta.{labels[k]}{label_suffix}"))
+        y, h = drawable(eta[:, k])
+        hidden += h
+        ax.plot(result.t, y, style, lw=0.9, alpha=alpha, label=plain(f"eta.{labels[k]}{label_suffix}"))
+    note_hidden(ax, hidden)
     ax.set_xlabel("t")
     ax.set_ylabel("tracking error")
     ax.grid(True, alpha=0.3)
