@@ -147,3 +147,64 @@ def test_a_failed_save_leaves_the_old_file_whole(tmp_path, monkeypatch):
     monkeypatch.undo()
     assert good.read_bytes() == before and nqcs.load(good) == res
     assert [p.name for p in tmp_path.iterdir()] == ["good.npz"]          # no temporary file left behind
+
+
+def _tamper(good, path, meta=None, **arrays_change):
+    with np.load(good) as f:
+        arrays = {k: f[k] for k in f.files}
+    m = json.loads(str(arrays.pop("__meta__")))
+    m.update(meta or {})
+    arrays.update(arrays_change)
+    np.savez(path, __meta__=np.array(json.dumps(m)), **arrays)
+    return path
+
+
+@pytest.mark.parametrize("change, says", [
+    (dict(event_transmitted="float"), r"event_transmitted has dtype float64, expected bool"),
+    (dict(event_network="float"), r"event_network has dtype float64, expected integers"),
+    (dict(j="float"), r"j has dtype float64, expected integers"),
+    (dict(event_kind=5), r"event_kind holds \[5\], expected only \[0, 1\]"),
+    (dict(meta={"network_signals": [[1, 2], [3]]}), r"meta.network_signals must be a list of lists of names"),
+    (dict(meta={"status_code": True}), r"meta.status_code = True is not a status"),
+    (dict(meta={"status_code": 0.0}), r"meta.status_code = 0.0 is not a status"),
+    (dict(meta={"message": 5}), r"meta.message = 5 must be a string"),
+    (dict(meta={"max_tracking_error": "big"}), r"meta.max_tracking_error = 'big' must be a number or null"),
+    (dict(meta={"mu_underflow": ["x", None]}), r"meta.mu_underflow must hold a time"),
+    (dict(meta={"engine_info": {"compile_s": "slow"}}), r"meta.engine_info must be an object"),
+    (dict(event_t="objects"), r"event_t holds Python objects \(pickled data\)"),
+])
+def test_load_checks_dtypes_and_values_and_names_the_field(res, tmp_path, change, says):
+    from nqcs.results import ResultFileError
+
+    good = res.save(tmp_path / "good.npz")
+    with np.load(good) as f:
+        cur = {k: f[k] for k in f.files}
+    arrays = {}
+    for k, v in change.items():
+        if k == "meta":
+            continue
+        if v == "float":
+            arrays[k] = cur[k].astype(float)
+        elif v == "objects":
+            arrays[k] = np.array([{"a": 1}] * cur[k].size, dtype=object)
+        else:
+            a = cur[k].copy()
+            a[0] = v
+            arrays[k] = a
+    path = _tamper(good, tmp_path / "bad.npz", change.get("meta"), **arrays)
+    with pytest.raises(ResultFileError, match=r"bad.npz: " + says) as ei:
+        nqcs.load(path)
+    assert "allow_pickle" not in str(ei.value)
+
+
+def test_load_names_files_that_are_not_npz_archives(tmp_path):
+    from nqcs.results import ResultFileError
+
+    np.save(tmp_path / "plain.npy", np.arange(3))
+    with pytest.raises(ResultFileError, match=r"plain.npy: a single numpy array \(.npy\), not an nqcs result"):
+        nqcs.load(tmp_path / "plain.npy")
+    for name, data in (("random.npz", bytes(range(7, 250)) * 4), ("text.npz", b"hello world\n"), ("empty.npz", b"")):
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(ResultFileError, match=name + ": not a readable nqcs result") as ei:
+            nqcs.load(tmp_path / name)
+        assert "allow_pickle" not in str(ei.value) and "pickled" not in str(ei.value)

@@ -320,6 +320,22 @@ class ResultFileError(ValueError):
     """A file that is not a readable nqcs result; the message names the file and what is wrong."""
 
 
+#: The dtype kinds each array may have (numpy's ``dtype.kind``: f float, i/u integer, b bool).
+_DTYPES = tuple((k, "f", "floating point") for k in ("t", "x_p", "x_r", "x_c", "z", "zhat", "e", "m", "mu", "tau",
+                                                     "event_t", "event_gamma")) + (
+    *((k, "iu", "integers") for k in ("j", "kappa", "event_j", "event_network", "event_kind", "event_node")),
+    ("b", "iub", "integers (the flag b_i: 0 or 1)"),
+    ("event_transmitted", "b", "bool (the trigger's decision)"), ("event_saturated", "b", "bool"))
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
 _META_LISTS = ("network_names", "node_names", "network_signals", "signal_labels", "mu_labels", "mu_underflow",
                "networked")
 
@@ -331,6 +347,21 @@ def load(path) -> SimulationResult:
 
     path = Path(path)
     try:
+        with open(path, "rb") as fh:
+            head = fh.read(6)
+    except IsADirectoryError:
+        raise ResultFileError(f"{path}: is a folder, not an nqcs result (.npz written by SimulationResult.save)") from None
+    except FileNotFoundError:
+        raise
+    except OSError as err:
+        raise ResultFileError(f"{path}: cannot read it ({err.strerror or err})") from None
+    if head == b"\x93NUMPY":
+        raise ResultFileError(f"{path}: a single numpy array (.npy), not an nqcs result (an .npz archive written by "
+                              "SimulationResult.save)")
+    if not head.startswith((b"PK\x03\x04", b"PK\x05\x06")):
+        raise ResultFileError(f"{path}: not a readable nqcs result (.npz written by SimulationResult.save): "
+                              + (f"not a zip archive, it starts with {head!r}" if head else "the file is empty"))
+    try:
         with np.load(path, allow_pickle=False) as f:
             if not hasattr(f, "files"):
                 raise ResultFileError(f"{path}: not an nqcs result (.npz archive written by SimulationResult.save)")
@@ -338,13 +369,20 @@ def load(path) -> SimulationResult:
             if missing:
                 raise ResultFileError(f"{path}: not an nqcs result: missing {', '.join(repr(k) for k in missing[:5])}"
                                       + (f" and {len(missing) - 5} more" if len(missing) > 5 else ""))
+            key = "__meta__"
             meta_text = str(f["__meta__"])
-            arrays = {k: f[k] for k in _ARRAYS}
+            arrays = {}
+            for key in _ARRAYS:
+                arrays[key] = f[key]
     except ResultFileError:
         raise
-    except FileNotFoundError:
-        raise
-    except (zipfile.BadZipFile, EOFError, ValueError, OSError, KeyError) as err:
+    except ValueError as err:
+        if "pickle" not in str(err):
+            raise ResultFileError(f"{path}: not a readable nqcs result (.npz written by SimulationResult.save): "
+                                  f"ValueError: {err}") from None
+        raise ResultFileError(f"{path}: {key} holds Python objects (pickled data), which nqcs never writes; "
+                              "not an nqcs result, and not loaded (a pickle can run code)") from None
+    except (zipfile.BadZipFile, EOFError, OSError, KeyError) as err:
         raise ResultFileError(f"{path}: not a readable nqcs result (.npz written by SimulationResult.save): "
                               f"{type(err).__name__}: {err}") from None
     try:
@@ -366,8 +404,24 @@ def _check_loaded(path, A, meta):
         raise ResultFileError(f"{path}: {field} {why}")
 
     code = meta.get("status_code", STATUS_SUCCESS)
-    if code not in STATUS_NAMES:
+    if not _is_int(code) or code not in STATUS_NAMES:
         bad("meta.status_code", f"= {code!r} is not a status ({sorted(STATUS_NAMES)})")
+    if not isinstance(meta.get("message", ""), str):
+        bad("meta.message", f"= {meta['message']!r} must be a string")
+    for k in ("max_tracking_error", "t_final", "max_step", "max_norm"):
+        if k in meta and not (meta[k] is None or _is_num(meta[k])):
+            bad(f"meta.{k}", f"= {meta[k]!r} must be a number or null")
+    for k in ("engine", "method", "nqcs_version"):
+        if k in meta and not isinstance(meta[k], str):
+            bad(f"meta.{k}", f"= {meta[k]!r} must be a string")
+    if "store" in meta and not (isinstance(meta["store"], str) or _is_int(meta["store"])):
+        bad("meta.store", f"= {meta['store']!r} must be 'full', 'events' or a whole number")
+    info = meta.get("engine_info")
+    if info is not None and not (isinstance(info, dict) and _is_num(info.get("compile_s", 0))
+                                 and isinstance(info.get("fallback_reason") or "", str)
+                                 and isinstance(info.get("engine", ""), str)):
+        bad("meta.engine_info", "must be an object with engine (a name), fallback_reason (text or null) and "
+            "compile_s (a number)")
     for k in _META_LISTS:
         if not isinstance(meta.get(k), list):
             bad(f"meta.{k}", "is missing or not a list")
@@ -377,8 +431,13 @@ def _check_loaded(path, A, meta):
     for k in ("network_names", "signal_labels", "mu_labels"):
         if not all(isinstance(v, str) for v in meta[k]):
             bad(f"meta.{k}", "must be a list of names (strings)")
-    if not all(isinstance(n, list) and all(isinstance(v, str) for v in n) for n in meta["node_names"]):
-        bad("meta.node_names", "must be a list of lists of names")
+    for k in ("node_names", "network_signals"):
+        if not all(isinstance(n, list) and all(isinstance(v, str) for v in n) for n in meta[k]):
+            bad(f"meta.{k}", "must be a list of lists of names (strings), one list per network")
+    if not all(v is None or _is_num(v) for v in meta["mu_underflow"]):
+        bad("meta.mu_underflow", "must hold a time (a number) or null per network")
+    if not all(isinstance(v, bool) for v in meta["networked"]):
+        bad("meta.networked", "must be a list of true/false, one per signal")
     w = meta.get("warnings", [])
     if not (isinstance(w, list) and all(isinstance(x, dict) and isinstance(x.get("code"), str) for x in w)):
         bad("meta.warnings", "must be a list of {code, network, message} objects")
@@ -398,17 +457,27 @@ def _check_loaded(path, A, meta):
         if A[k].shape != want:
             bad(k, f"has shape {A[k].shape}, expected {want} (from t and the labels in meta)")
     n_ev = A["event_t"].shape
+    if len(n_ev) != 1:
+        bad("event_t", f"must be 1-d, has shape {n_ev}")
     for k in _ARRAYS:
         if k.startswith("event_") and A[k].shape != n_ev:
             bad(k, f"has shape {A[k].shape}, expected {n_ev} like event_t")
+    for k, kinds, what in _DTYPES:                 # before any value is looked at
+        if A[k].dtype.kind not in kinds:
+            bad(k, f"has dtype {A[k].dtype}, expected {what}")
+    for k, allowed in (("event_kind", (0, 1)), ("b", (0, 1))):
+        extra = sorted(set(np.unique(A[k]).tolist()) - set(allowed))
+        if extra:
+            bad(k, f"holds {extra[:5]}, expected only {list(allowed)}"
+                + (" (0 sampling, 1 arrival)" if k == "event_kind" else ""))
+    for k in ("j", "kappa", "event_j"):
+        if A[k].size and A[k].min() < 0:
+            bad(k, "holds a negative count")
     if A["event_network"].size and not (0 <= A["event_network"].min() and A["event_network"].max() < N):
         bad("event_network", f"holds a network index outside 0..{N - 1}")
     for i in range(N):
         nodes = A["event_node"][A["event_network"] == i]
         if nodes.size and not (0 <= nodes.min() and nodes.max() < len(meta["node_names"][i])):
             bad("event_node", f"holds a node index outside the {len(meta['node_names'][i])} nodes of network {i}")
-    for k in ("t", "x_p", "x_r", "x_c", "z", "zhat", "e", "m", "mu", "tau", "event_t", "event_gamma"):
-        if A[k].dtype.kind != "f":
-            bad(k, f"has dtype {A[k].dtype}, expected floating point")
     if n == 0 or not np.all(np.isfinite(A["t"])) or np.any(np.diff(A["t"]) < 0):
         bad("t", "must hold at least one point, finite and non-decreasing (hybrid time)")
