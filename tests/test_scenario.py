@@ -470,3 +470,52 @@ def test_a_huge_array_is_named_not_printed_and_empty_names_are_refused():
     assert max(len(e) for e in ei.value.errors) < 400 and "characters)" in ei.value.errors[0]
     with pytest.raises(ValueError, match=r"state_names\[1\] is empty"):
         nqcs.System.linear([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], np.eye(2), state_names=["a", " "])
+
+
+WAVES = """
+name = "waves"
+[system]
+kind = "custom"
+plant = { kind = "linear", A = [[0.0, 1.0], [-4.0, -0.2]], B = [[0.0], [1.0]], C = [[1.0, 0.0], [0.0, 1.0]] }
+controller = { kind = "linear", D = [[-6.0, -3.0, 1.0]], input = "error" }
+[initial]
+xp0 = [1.0, 0.0, 3.0]
+xr0 = [0.0, 0.0]
+[simulation]
+horizon = -1.0
+max_step = inf
+seeds = [-1, 0]
+colour = "red"
+[[networks]]
+name = "loop"
+timing = { law = "constant", interval_max = 0.05, delay_max = 0.09 }
+nodes = [ { name = "all", signals = ["yp", "yr", "ucc"] } ]
+[[networks]]
+name = "loop"
+timing = { law = "uniform", interval_max = 0.05 }
+tau0 = 1.0
+nodes = [ { name = "x", signals = ["uf"], quantizer = { kind = "uniform", error_bound = -1 } } ]
+"""
+
+
+def test_every_problem_whose_check_does_not_depend_on_another_comes_in_one_pass():
+    with pytest.raises(ScenarioError) as ei:
+        parse_scenario(WAVES, "waves.toml")
+    paths = [e.split(":")[0].split(" =")[0] for e in ei.value.errors]
+    assert paths == ["networks[1].nodes[0].quantizer.error_bound", "simulation.horizon", "simulation.seeds[0]",
+                     "simulation.colour", "networks[0].timing.delay_max", "networks[1].timing.interval_min",
+                     "networks[1].tau0", "networks[1].name", "system.controller.D", "networks[0].nodes[0].signals",
+                     "initial.xp0", "simulation.max_step"], ei.value.errors
+    # a plant that cannot be built hides only what depends on it (the state's length, the signals' names)
+    text = WAVES.replace("A = [[0.0, 1.0], [-4.0, -0.2]]", "A = [[0.0, 1.0]]")
+    with pytest.raises(ScenarioError) as ei:
+        parse_scenario(text, "waves.toml")
+    paths = [e.split(":")[0].split(" =")[0] for e in ei.value.errors]
+    assert "system.plant" in paths and "initial.xp0" not in paths and "networks[1].tau0" in paths
+    # every bad signal at once, the partition too, with the rest of the file valid
+    text = BASE.replace('signals = ["yp"]', 'signals = ["yp", "yq", "uc[7]"]').replace('signals = ["uc"]',
+                                                                                          'signals = ["yp[0]", "uc"]')
+    with pytest.raises(ScenarioError) as ei:
+        parse_scenario(text, "sig.toml")
+    assert [e.split(":")[0] for e in ei.value.errors] == ["networks[0].nodes[0].signals"] * 2 + [
+        "networks[1].nodes[0].signals"], ei.value.errors

@@ -229,6 +229,44 @@ def _static_zero(t, x, u, params):
     return np.zeros(params["n"])
 
 
+def default_feedforward(reference, n_u):
+    """``u_f = 0``: the feedforward of a model that gives none."""
+    return System(n_states=0, n_inputs=reference.n_states, n_outputs=n_u, output=_static_zero, params={"n": n_u},
+                  name="zero feedforward")
+
+
+def part_problems(plant, controller, reference, feedforward=None) -> list[str]:
+    """Every way the plant, controller, reference and feedforward do not fit together (empty when they do).
+
+    The rules of :class:`NetworkedSystem`, one definition for it and for scenario files (which report
+    them all in one pass).
+    """
+    p, c, ref, ff = plant, controller, reference, feedforward
+    out = []
+    for role, obj in (("plant", p), ("reference", ref)):
+        # eq (2)-(3): y = g(x); nqcs evaluates the output without the input, so a feedthrough would be dropped
+        if isinstance(obj.output, LinearMap) and np.any(obj.output.N != 0):
+            out.append(f"{role} '{obj.name}': a feedthrough D != 0 is not supported: the output is "
+                       "y = g(x) (eq 2-3) and nqcs evaluates it without the input; give D = 0, or "
+                       "add the feedthrough to the controller")
+    ny, nu = p.n_outputs, p.n_inputs
+    if ref.n_outputs != ny or ref.n_inputs != nu:
+        out.append(f"reference '{ref.name}': has {ref.n_inputs} inputs / {ref.n_outputs} outputs, "
+                   f"the plant has {nu} / {ny}")
+    if c.n_inputs != 2 * ny:
+        out.append(f"controller '{c.name}': n_inputs={c.n_inputs}, expected 2*n_y={2 * ny} "
+                   "(the stacked (y_p^, y_r^))")
+    if c.n_outputs != nu:
+        out.append(f"controller '{c.name}': n_outputs={c.n_outputs}, expected the plant's n_inputs={nu}")
+    if ff is not None:
+        if ff.n_states != 0:
+            out.append(f"feedforward '{ff.name}': must be static (n_states=0), got n_states={ff.n_states}")
+        if ff.n_inputs != ref.n_states or ff.n_outputs != nu:
+            out.append(f"feedforward '{ff.name}': input must be x_r ({ref.n_states}) and output u_f ({nu}), "
+                       f"got {ff.n_inputs} / {ff.n_outputs}")
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class NetworkedSystem:
     """The whole model of Section III: plant, reference, controller, feedforward and networks.
@@ -271,32 +309,14 @@ class NetworkedSystem:
         if not isinstance(ref, System):
             raise TypeError(f"reference must be a System, got {ref!r}")
         object.__setattr__(self, "reference", ref)
-        for role, obj in (("plant", p), ("reference", ref)):
-            # eq (2)-(3): y = g(x); nqcs evaluates the output without the input, so a feedthrough would be dropped
-            if isinstance(obj.output, LinearMap) and np.any(obj.output.N != 0):
-                raise ValueError(f"{role} '{obj.name}': a feedthrough D != 0 is not supported: the output is "
-                                 "y = g(x) (eq 2-3) and nqcs evaluates it without the input; give D = 0, or "
-                                 "add the feedthrough to the controller")
         ny, nu = p.n_outputs, p.n_inputs
-        if ref.n_outputs != ny or ref.n_inputs != nu:
-            raise ValueError(f"reference '{ref.name}': has {ref.n_inputs} inputs / {ref.n_outputs} outputs, "
-                             f"the plant has {nu} / {ny}")
-        if c.n_inputs != 2 * ny:
-            raise ValueError(f"controller '{c.name}': n_inputs={c.n_inputs}, expected 2*n_y={2 * ny} "
-                             "(the stacked (y_p^, y_r^))")
-        if c.n_outputs != nu:
-            raise ValueError(f"controller '{c.name}': n_outputs={c.n_outputs}, expected the plant's n_inputs={nu}")
         ff = self.feedforward
-        if ff is None:
-            ff = System(n_states=0, n_inputs=ref.n_states, n_outputs=nu, output=_static_zero,
-                        params={"n": nu}, name="zero feedforward")
-        if not isinstance(ff, System):
+        if ff is not None and not isinstance(ff, System):
             raise TypeError(f"feedforward must be a System, got {ff!r}")
-        if ff.n_states != 0:
-            raise ValueError(f"feedforward '{ff.name}': must be static (n_states=0), got n_states={ff.n_states}")
-        if ff.n_inputs != ref.n_states or ff.n_outputs != nu:
-            raise ValueError(f"feedforward '{ff.name}': input must be x_r ({ref.n_states}) and output u_f ({nu}), "
-                             f"got {ff.n_inputs} / {ff.n_outputs}")
+        problems = part_problems(p, c, ref, ff)
+        if problems:
+            raise ValueError(problems[0])
+        ff = ff if ff is not None else default_feedforward(ref, nu)
         object.__setattr__(self, "feedforward", ff)
         nets = tuple(self.networks) if not isinstance(self.networks, Network) else (self.networks,)
         if not nets:

@@ -325,39 +325,6 @@ def _format_errors(err: ValidationError) -> list[str]:
     return out
 
 
-def _section_problems(doc) -> list[str]:
-    """Beside schema errors elsewhere: the cross-field problems of every section that is itself well formed.
-
-    A wrong horizon does not make a delay above its interval or an initial state of the wrong length
-    meaningless, so these are reported in the same pass (docs: one pass where later problems still mean
-    something). Sections that do not validate on their own are left to their schema errors.
-    """
-    out = []
-    if not isinstance(doc, dict):
-        return out
-    nets = doc.get("networks")
-    for i, n in enumerate(nets if isinstance(nets, list) else []):
-        t = n.get("timing") if isinstance(n, dict) else None
-        try:
-            out.extend(_check_timing(i, TimingSpec.model_validate(t)))
-        except (ValidationError, TypeError, ValueError):
-            pass
-    try:
-        sysd = doc.get("system")
-        if isinstance(sysd, dict) and sysd.get("kind") == "custom":
-            spec = CustomSystemSpec.model_validate(sysd)
-            plant = _plant_from(spec.plant, "system.plant", "plant")
-            ref = _plant_from(spec.reference, "system.reference", "reference") if spec.reference else plant
-            ini = InitialSpec.model_validate(doc.get("initial"))
-            for key, n in (("xp0", plant.n_states), ("xr0", ref.n_states)):
-                v = getattr(ini, key)
-                if len(v) != n:
-                    out.append(f"initial.{key} = {v!r}: has length {len(v)}, expected {n}")
-    except (ValidationError, ScenarioError, TypeError, ValueError):
-        pass
-    return out
-
-
 # -- semantic checks with paths ----------------------------------------------------------------
 def _check_timing(i, t: TimingSpec) -> list[str]:
     p = f"networks[{i}].timing"
@@ -507,114 +474,267 @@ def _arms_trigger(i, n, nodes, params):
     return PaperETM(gamma=k_["gamma0"], rho=k_["rho"], lambda_bar=k_["lambda_bar"], W=ra.example_w(t.W, k_["omega"]))
 
 
-def build_system(sc: Scenario):
-    """The :class:`~nqcs.NetworkedSystem` of a validated scenario (raises :class:`ScenarioError`)."""
+def _feedforward_from(spec, plant, n_r):
+    from .systems import System
+
+    if isinstance(spec, GainFeedforwardSpec):
+        K = np.atleast_2d(np.asarray(spec.K, dtype=float))
+        if K.shape != (plant.n_inputs, n_r):
+            raise ScenarioError("scenario", [f"system.feedforward.K: shape {K.shape}, expected "
+                                             f"({plant.n_inputs}, {n_r}) (u_f = K x_r)"])
+        try:
+            return System.static_gain(K, name="feedforward", **_names(spec))
+        except (ValueError, TypeError) as err:
+            raise ScenarioError("scenario", [f"system.feedforward: {err}"]) from None
+    out = _import(spec.output, "system.feedforward.output")
+    try:
+        return System(n_states=0, n_inputs=n_r, n_outputs=plant.n_inputs, output=out, params=_params(spec.params),
+                      name="feedforward", **_names(spec))
+    except (ValueError, TypeError) as err:
+        raise ScenarioError("scenario", [f"system.feedforward: {err}"]) from None
+
+
+def _system_parts(s) -> tuple[dict, list[str]]:
+    """Plant, reference, controller and feedforward of a system spec, each built on its own (a problem in one
+    does not hide another's). ``parts[k]`` is ``None`` where a part failed or depends on one that did;
+    ``parts["complete"]`` says whether every part is there."""
     from .examples import batch_reactor as br
     from .examples import robot_arms as ra
-    from .networks import Network, NetworkedSystem, Node
-    from .quantizers import UniformQuantizer, Zoom
     from .systems import System
-    from .timing import Constant, Trace, Uniform
-    from .triggers import NormW, PaperETM, TimeTriggered, WeightedW
 
-    s = sc.system
-    pre, skip = [], set()          # problems found before building: the network is skipped, the others built
-    for i, n in enumerate(sc.networks):
-        e = _check_timing(i, n.timing)
-        if n.tau0 > n.timing.interval_max:
-            e.append(f"networks[{i}].tau0 = {n.tau0!r}: must lie in [0, interval_max] = [0, "
-                     f"{n.timing.interval_max!r}]")
-        if isinstance(n.trigger, ArmsETMSpec) and not isinstance(s, RobotArmsSpec):
-            e.append(f"networks[{i}].trigger.kind = 'robot-arms-etm': only for system.kind = 'robot-arms'")
-        if e:
-            pre.extend(e)
-            skip.add(i)
     if isinstance(s, RobotArmsSpec):
         params = ra.Params(a=tuple(s.a), c=tuple(s.c), b=tuple(map(tuple, s.b)), uf_amplitude=s.uf_amplitude,
                            uf_frequency=s.uf_frequency)
-        plant, ctrl, ref, ff = ra.plant(params), ra.controller(params), None, ra.feedforward(params)
-    elif isinstance(s, BatchReactorSpec):
-        plant, ctrl, ref = br.plant(), br.controller(), None
-        ff = System.static_gain(np.zeros((2, 4)), name="no feedforward")
-    else:
-        plant = _plant_from(s.plant, "system.plant", "plant")
-        ref = _plant_from(s.reference, "system.reference", "reference") if s.reference is not None else None
-        ctrl = _controller_from(s.controller, "system.controller", plant.n_outputs)
-        n_r = (ref or plant).n_states
-        if s.feedforward is None:
-            ff = None
-        elif isinstance(s.feedforward, GainFeedforwardSpec):
-            K = np.atleast_2d(np.asarray(s.feedforward.K, dtype=float))
-            if K.shape != (plant.n_inputs, n_r):
-                raise ScenarioError("scenario", [f"system.feedforward.K: shape {K.shape}, expected "
-                                                 f"({plant.n_inputs}, {n_r}) (u_f = K x_r)"])
-            try:
-                ff = System.static_gain(K, name="feedforward", **_names(s.feedforward))
-            except (ValueError, TypeError) as err:
-                raise ScenarioError("scenario", [f"system.feedforward: {err}"]) from None
-        else:
-            ff = System(n_states=0, n_inputs=n_r, n_outputs=plant.n_inputs,
-                        output=_import(s.feedforward.output, "system.feedforward.output"),
-                        params=_params(s.feedforward.params), name="feedforward", **_names(s.feedforward))
-    nets, errs = [], list(pre)
-    first = {}
-    for i, n in enumerate(sc.networks):
-        if n.name in first:
-            errs.append(f"networks[{i}].name = {n.name!r}: already the name of networks[{first[n.name]}]")
-        first.setdefault(n.name, i)
-    for i, n in enumerate(sc.networks):
-        if i in skip:
-            continue
-        t = n.timing
+        return dict(plant=ra.plant(params), ref=None, ctrl=ra.controller(params), ff=ra.feedforward(params),
+                    params=params, ref_ok=True, ff_ok=True, complete=True), []
+    if isinstance(s, BatchReactorSpec):
+        return dict(plant=br.plant(), ref=None, ctrl=br.controller(), params=None, ref_ok=True, ff_ok=True,
+                    ff=System.static_gain(np.zeros((2, 4)), name="no feedforward"), complete=True), []
+    errs = []
+
+    def part(build):
         try:
-            if t.law == "constant":
-                law = Constant(period=t.interval, delay=t.delay)
-            elif t.law == "uniform":
-                law = Uniform()
-            else:
-                law = Trace(t.intervals, t.delays, repeat=t.repeat)
-            nodes = []
-            for k, nd in enumerate(n.nodes):
-                q = None if isinstance(nd.quantizer, NoQuantizerSpec) else \
-                    UniformQuantizer(error_bound=nd.quantizer.error_bound, range=nd.quantizer.range)
-                nodes.append(Node(nd.name, tuple(nd.signals), q, Zoom(mu0=nd.zoom.mu0, omega=nd.zoom.omega,
-                                                                      mu_min=nd.zoom.mu_min,
-                                                                      zoom_out=nd.zoom.zoom_out)))
-            if isinstance(n.trigger, TimeTriggerSpec):
-                trig = TimeTriggered()
-            elif isinstance(n.trigger, ETMSpec):
-                w = n.trigger.W
-                W = WeightedW(w.omega, tuple(w.channels)) if isinstance(w, WeightedWSpec) else NormW(tuple(w))
-                trig = PaperETM(gamma=n.trigger.gamma, rho=n.trigger.rho, lambda_bar=n.trigger.lambda_bar, W=W)
-            else:
-                trig = _arms_trigger(i, n, nodes, params)
-            nets.append(Network(n.name, nodes, T=t.interval_max, Delta=t.delay_max, eps=t.interval_min, timing=law,
-                                protocol=n.protocol, trigger=trig, tau0=n.tau0))
-        except ScenarioError as err:             # every network is checked: all problems in one pass
+            return build()
+        except ScenarioError as err:
             errs.extend(err.errors)
-        except (ValueError, TypeError) as err:
-            errs.append(f"networks[{i}]: {err}")
-    if errs:
-        raise ScenarioError("scenario", errs)
+            return None
+
+    plant = part(lambda: _plant_from(s.plant, "system.plant", "plant"))
+    ref = part(lambda: _plant_from(s.reference, "system.reference", "reference")) if s.reference is not None else None
+    ref_ok = s.reference is None or ref is not None
+    # the controller's input width and the feedforward's shape are the plant's: checked only with a plant
+    ctrl = part(lambda: _controller_from(s.controller, "system.controller", plant.n_outputs)) if plant else None
+    ff = None
+    if s.feedforward is not None and plant is not None and ref_ok:
+        ff = part(lambda: _feedforward_from(s.feedforward, plant, (ref or plant).n_states))
+    ff_ok = s.feedforward is None or ff is not None
+    complete = plant is not None and ref_ok and ctrl is not None and ff_ok
+    if complete:                                # how the parts fit together (NetworkedSystem's own rules)
+        from .networks import part_problems
+
+        more = [f"system: {m}" for m in part_problems(plant, ctrl, ref or plant, ff)]
+        errs.extend(more)
+        complete = not more
+    return dict(plant=plant, ref=ref, ctrl=ctrl, ff=ff, params=None, ref_ok=ref_ok, ff_ok=ff_ok,
+                complete=complete), errs
+
+
+def _network_checks(i, n: NetworkSpec, system_kind) -> list[str]:
+    """The problems of one network found without building anything (Assumption 2, tau0, the trigger's system)."""
+    e = _check_timing(i, n.timing)
+    if n.tau0 > n.timing.interval_max:
+        e.append(f"networks[{i}].tau0 = {n.tau0!r}: must lie in [0, interval_max] = [0, {n.timing.interval_max!r}]")
+    if isinstance(n.trigger, ArmsETMSpec) and system_kind is not None and system_kind != "robot-arms":
+        e.append(f"networks[{i}].trigger.kind = 'robot-arms-etm': only for system.kind = 'robot-arms'")
+    return e
+
+
+def _duplicate_names(names) -> list[str]:
+    """``networks[i].name`` for every network named like an earlier one (names that are strings)."""
+    errs, first = [], {}
+    for i, name in enumerate(names):
+        if not isinstance(name, str):
+            continue
+        if name in first:
+            errs.append(f"networks[{i}].name = {name!r}: already the name of networks[{first[name]}]")
+        first.setdefault(name, i)
+    return errs
+
+
+def _build_network(i, n: NetworkSpec, params):
+    """The :class:`~nqcs.Network` of a spec whose own checks passed; raises ScenarioError."""
+    from .networks import Network, Node
+    from .quantizers import UniformQuantizer, Zoom
+    from .timing import Constant, Trace, Uniform
+    from .triggers import NormW, PaperETM, TimeTriggered, WeightedW
+
+    t = n.timing
     try:
-        return NetworkedSystem(plant=plant, controller=ctrl, networks=nets, reference=ref, feedforward=ff,
-                               name=sc.name)
+        if t.law == "constant":
+            law = Constant(period=t.interval, delay=t.delay)
+        elif t.law == "uniform":
+            law = Uniform()
+        else:
+            law = Trace(t.intervals, t.delays, repeat=t.repeat)
+        nodes = []
+        for nd in n.nodes:
+            q = None if isinstance(nd.quantizer, NoQuantizerSpec) else \
+                UniformQuantizer(error_bound=nd.quantizer.error_bound, range=nd.quantizer.range)
+            nodes.append(Node(nd.name, tuple(nd.signals), q, Zoom(mu0=nd.zoom.mu0, omega=nd.zoom.omega,
+                                                                  mu_min=nd.zoom.mu_min, zoom_out=nd.zoom.zoom_out)))
+        if isinstance(n.trigger, TimeTriggerSpec):
+            trig = TimeTriggered()
+        elif isinstance(n.trigger, ETMSpec):
+            w = n.trigger.W
+            W = WeightedW(w.omega, tuple(w.channels)) if isinstance(w, WeightedWSpec) else NormW(tuple(w))
+            trig = PaperETM(gamma=n.trigger.gamma, rho=n.trigger.rho, lambda_bar=n.trigger.lambda_bar, W=W)
+        else:
+            trig = _arms_trigger(i, n, nodes, params)
+        return Network(n.name, nodes, T=t.interval_max, Delta=t.delay_max, eps=t.interval_min, timing=law,
+                       protocol=n.protocol, trigger=trig, tau0=n.tau0)
+    except (ValueError, TypeError) as err:
+        if isinstance(err, ScenarioError):
+            raise
+        raise ScenarioError("scenario", [f"networks[{i}]: {err}"]) from None
+
+
+def _signal_problems(parts, nodes) -> list[str]:
+    """Every node's signal references checked against the system's channels, and the partition (a signal on one
+    node only). ``nodes``: ``(path, signals)`` pairs. References to a channel whose part failed are skipped."""
+    from .networks import _REF, _resolve
+
+    plant = parts["plant"]
+    if plant is None:
+        return []
+    from .networks import default_feedforward
+
+    ff = parts["ff"] if parts["ff"] is not None else (
+        default_feedforward(parts["ref"] or plant, plant.n_inputs) if parts["ff_ok"] and parts["ref_ok"] else None)
+    names = {"yp": plant.output_names, "yr": (parts["ref"] or plant).output_names if parts["ref_ok"] else None,
+             "uf": ff.output_names if ff is not None else None,
+             "uc": parts["ctrl"].output_names if parts["ctrl"] is not None else None}
+    errs, owner = [], {}
+    for path, where, signals in nodes:
+        for ref in signals:
+            m = _REF.match(ref)
+            if m is not None and names[m.group(1)] is None:
+                continue                                   # that channel's part failed: reported there
+            try:
+                keys = _resolve(ref, where, {k: v or () for k, v in names.items()})
+            except ValueError as err:
+                errs.append(f"{path}: {err}")
+                continue
+            for key in keys:
+                if key in owner:
+                    errs.append(f"{path}: {where}: signal '{key[0]}[{key[1]}]' is already carried by {owner[key]} "
+                                "(nodes must partition the signals)")
+                owner.setdefault(key, where)
+    return errs
+
+
+def _node_signals(i, net_name, nodes) -> list:
+    """``(path, where, signals)`` of the nodes of network ``i`` (specs or raw tables) whose signals are a list of
+    strings; ``where`` names the network and node as :class:`~nqcs.NetworkedSystem` does."""
+    out = []
+    for k, nd in enumerate(nodes if isinstance(nodes, list) else []):
+        if isinstance(nd, NodeSpec):
+            sig, name = nd.signals, nd.name
+        elif isinstance(nd, dict):
+            sig, name = nd.get("signals"), nd.get("name")
+        else:
+            continue
+        if isinstance(sig, list) and sig and all(isinstance(x, str) for x in sig):
+            where = (f"network '{net_name}', node '{name}'" if isinstance(net_name, str) and isinstance(name, str)
+                     else f"networks[{i}].nodes[{k}]")
+            out.append((f"networks[{i}].nodes[{k}].signals", where, sig))
+    return out
+
+
+def _assemble(name, system_spec, system_kind, networks, raw_networks):
+    """Build what can be built and collect every problem: ``(NetworkedSystem or None, parts, errors)``.
+
+    ``networks``: a spec or ``None`` (it did not validate) per network; ``raw_networks``: the tables as written
+    (their names and signals are still checked where a spec is missing).
+    """
+    from .networks import NetworkedSystem
+
+    errs = []
+    for i, n in enumerate(networks):
+        if n is not None:
+            errs.extend(_network_checks(i, n, system_kind))
+        elif isinstance(raw_networks[i], dict):       # a network with schema errors: its timing may still be read
+            errs.extend(_raw_network_checks(i, raw_networks[i]))
+    errs.extend(_duplicate_names([n.name if n is not None else (r.get("name") if isinstance(r, dict) else None)
+                                  for n, r in zip(networks, raw_networks)]))
+    parts, perrs = _system_parts(system_spec) if system_spec is not None else (None, [])
+    errs.extend(perrs)
+    nets = []
+    for i, n in enumerate(networks):
+        if n is None or _network_checks(i, n, system_kind):
+            nets.append(None)
+            continue
+        if isinstance(n.trigger, ArmsETMSpec) and (parts is None or parts["params"] is None):
+            nets.append(None)                          # the arms' constants need a valid robot-arms system
+            continue
+        try:
+            nets.append(_build_network(i, n, parts["params"] if parts else None))
+        except ScenarioError as err:
+            errs.extend(err.errors)
+            nets.append(None)
+    if parts is not None:
+        nodes = []
+        for i, (n, r) in enumerate(zip(networks, raw_networks)):
+            if n is not None:
+                nodes += _node_signals(i, n.name, n.nodes)
+            elif isinstance(r, dict):
+                nodes += _node_signals(i, r.get("name"), r.get("nodes"))
+        errs.extend(_signal_problems(parts, nodes))
+    if errs or parts is None or not parts["complete"] or any(n is None for n in nets):
+        return None, parts, errs
+    try:
+        return NetworkedSystem(plant=parts["plant"], controller=parts["ctrl"], networks=nets, reference=parts["ref"],
+                               feedforward=parts["ff"], name=name), parts, []
     except (ValueError, TypeError) as err:
         msg = str(err)
         m = re.match(r"network '([^']+)', node '([^']+)'", msg)
         if m:
-            i = [n.name for n in sc.networks].index(m.group(1))
-            k = [nd.name for nd in sc.networks[i].nodes].index(m.group(2))
-            raise ScenarioError("scenario", [f"networks[{i}].nodes[{k}].signals: {msg}"]) from None
-        raise ScenarioError("scenario", [f"system: {msg}"]) from None
+            i = [n.name for n in networks].index(m.group(1))
+            k = [nd.name for nd in networks[i].nodes].index(m.group(2))
+            return None, parts, [f"networks[{i}].nodes[{k}].signals: {msg}"]
+        return None, parts, [f"system: {msg}"]
 
 
-def _check_initial(sc: Scenario, system) -> list[str]:
+def _raw_network_checks(i, raw: dict) -> list[str]:
+    """A network table with schema errors elsewhere: its timing and tau0, where those validate on their own."""
+    try:
+        t = TimingSpec.model_validate(raw.get("timing"))
+    except (ValidationError, TypeError, ValueError):
+        return []
+    errs = _check_timing(i, t)
+    tau0 = raw.get("tau0", 0.0)
+    if isinstance(tau0, (int, float)) and not isinstance(tau0, bool) and 0 <= tau0 and tau0 > t.interval_max:
+        errs.append(f"networks[{i}].tau0 = {tau0!r}: must lie in [0, interval_max] = [0, {t.interval_max!r}]")
+    return errs
+
+
+def build_system(sc: Scenario):
+    """The :class:`~nqcs.NetworkedSystem` of a validated scenario (raises :class:`ScenarioError` listing every
+    problem)."""
+    system, _, errs = _assemble(sc.name, sc.system, sc.system.kind, list(sc.networks), [None] * len(sc.networks))
+    if errs:
+        raise ScenarioError("scenario", errs)
+    return system
+
+
+def _check_initial(ini: InitialSpec, parts) -> list[str]:
+    """The initial states against the dimensions of the parts that were built."""
     errs = []
-    dims = {"xp0": system.plant.n_states, "xr0": system.reference.n_states, "xc0": system.controller.n_states}
+    dims = {"xp0": parts["plant"].n_states if parts["plant"] is not None else None,
+            "xr0": (parts["ref"] or parts["plant"]).n_states if parts["plant"] is not None and parts["ref_ok"] else None,
+            "xc0": parts["ctrl"].n_states if parts["ctrl"] is not None else None}
     for key, n in dims.items():
-        v = getattr(sc.initial, key)
-        if v is None and n == 0:
+        v = getattr(ini, key)
+        if n is None or (v is None and n == 0):
             continue
         if v is None:
             errs.append(f"initial.{key}: required, missing (length {n})")
@@ -629,37 +749,54 @@ _OPTION_PATHS = {"t_final": "simulation.horizon", "max_step": "simulation.max_st
                  "max_norm": "simulation.max_norm", "store": "simulation.store", "engine": "simulation.engine"}
 
 
-def _check_run(sc: Scenario, system) -> list[str]:
-    """What ``simulate`` would refuse, found now: its one definition of the options, and the memory a run needs."""
-    from .compile import compile_model
-    from .simulate import _available_memory, _store_every, check_options, memory_estimate
+def _check_options(sim: dict) -> list[str]:
+    """What ``simulate`` would refuse of the options that validated (``sim``: field -> value): its one definition."""
+    from .simulate import check_options
 
-    sim = sc.simulation
+    given = {"t_final": sim.get("horizon", 1.0), "max_step": sim.get("max_step", 1e-3),
+             "max_norm": sim.get("max_norm", 1e8), "store": sim.get("store", "full"), "engine": sim.get("engine", "auto"),
+             "seeds": list(sim.get("seeds", ()))}
+    have = {"t_final": "horizon" in sim, "max_step": "max_step" in sim, "max_norm": "max_norm" in sim,
+            "store": "store" in sim, "engine": "engine" in sim}
     errs = []
-    for name, msg in check_options(t_final=sim.horizon, max_step=sim.max_step, max_norm=sim.max_norm, store=sim.store,
-                                   engine=sim.engine, seeds=list(sim.seeds)):
+    for name, msg in check_options(**given):
+        if not have.get(name, True):
+            continue
         path = _OPTION_PATHS.get(name) or ("simulation." + name if name.startswith("seeds[") else name)
         errs.append(f"{path}: {msg.replace('t_final=', 'horizon=')}")
-    for i, n in enumerate(sc.networks):
+    return errs
+
+
+def _check_traces(networks, horizon) -> list[str]:
+    errs = []
+    for i, n in enumerate(networks):
+        if n is None:
+            continue
         t = n.timing
         if t.law == "trace" and not t.repeat and t.intervals:
             last = max(t.intervals[0] - n.tau0, 0.0) + sum(t.intervals[1:])
-            if last < sim.horizon:
+            if last < horizon:
                 errs.append(f"networks[{i}].timing.intervals: the trace ends at t = {last!r}, before horizon = "
-                            f"{sim.horizon!r}; give a longer trace or repeat = true")
-    if not errs and system is not None:
-        try:
-            model = compile_model(system)       # calls the user's functions once: a wrong shape shows here
-        except Exception as err:  # noqa: BLE001 - whatever a user function raises is a problem of the file
-            return [f"system: {type(err).__name__}: {err}"]
-        est = memory_estimate(model, sim.horizon, _store_every(sim.store),
-                              "reference" if sim.engine == "reference" else "fast")
-        avail = 0.8 * _available_memory()
-        if est["bytes"] > avail:
-            errs.append(f"simulation: a run needs about {est['bytes'] / 2 ** 30:.3g} GiB ({est['samples']:.4g} sampling "
-                        f"instants over horizon = {sim.horizon!r}), more than the {avail / 2 ** 30:.3g} GiB available; "
-                        "shorten the horizon, enlarge the smallest interval, or set store = 'events'")
+                            f"{horizon!r}; give a longer trace or repeat = true")
     return errs
+
+
+def _check_memory(sim: SimulationSpec, system) -> list[str]:
+    """The run, tried in outline: the user's functions called once (a wrong shape shows here) and the memory."""
+    from .compile import compile_model
+    from .simulate import _available_memory, _store_every, memory_estimate
+
+    try:
+        model = compile_model(system)
+    except Exception as err:  # noqa: BLE001 - whatever a user function raises is a problem of the file
+        return [f"system: {type(err).__name__}: {err}"]
+    est = memory_estimate(model, sim.horizon, _store_every(sim.store), "reference" if sim.engine == "reference" else "fast")
+    avail = 0.8 * _available_memory()
+    if est["bytes"] > avail:
+        return [f"simulation: a run needs about {est['bytes'] / 2 ** 30:.3g} GiB ({est['samples']:.4g} sampling "
+                f"instants over horizon = {sim.horizon!r}), more than the {avail / 2 ** 30:.3g} GiB available; "
+                "shorten the horizon, enlarge the smallest interval, or set store = 'events'"]
+    return []
 
 
 def parse_scenario(text: str, source: str = "scenario", base_dir=None):
@@ -674,22 +811,60 @@ def parse_scenario(text: str, source: str = "scenario", base_dir=None):
         _BASE_DIR.reset(token)
 
 
+def _valid(model, value):
+    """``model`` (a pydantic model or a type) validated from ``value``, or ``None``."""
+    from pydantic import TypeAdapter
+
+    try:
+        if isinstance(model, type) and issubclass(model, BaseModel):
+            return model.model_validate(value)
+        return TypeAdapter(model).validate_python(value)
+    except (ValidationError, TypeError, ValueError):
+        return None
+
+
 def _parse(text, source):
+    """Every problem of the file in one pass: schema errors, then each check whose inputs are valid.
+
+    A section (the system, each network, the initial states, each simulation option) that validates is
+    checked even where another does not: a wrong horizon does not make a delay above its interval, a
+    controller of the wrong shape or an unknown signal meaningless. Only what depends on a failed part
+    (the initial state's length on a plant that could not be built) is left out.
+    """
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(source, [f"not valid TOML: {err}"]) from None
     try:
         sc = Scenario.model_validate(doc)
+        schema, bad = [], set()
     except ValidationError as err:
-        errs = _format_errors(err)
-        raise ScenarioError(source, errs + [e for e in _section_problems(doc) if e not in errs]) from None
-    try:
-        system = build_system(sc)
-    except ScenarioError as err:
-        # the run options do not depend on the system: report them in the same pass
-        raise ScenarioError(source, err.errors + _check_run(sc, None)) from None
-    errs = _check_initial(sc, system) + _check_run(sc, system)
+        sc, schema = None, _format_errors(err)
+        bad = {tuple(e["loc"][:2]) for e in err.errors(include_url=False)}
+    if sc is not None:
+        system_spec, initial, sim_spec = sc.system, sc.initial, sc.simulation
+        networks, raw_nets, name = list(sc.networks), [None] * len(sc.networks), sc.name
+    else:
+        system_spec = _valid(SystemSpec, doc.get("system"))
+        initial = _valid(InitialSpec, doc.get("initial"))
+        sim_spec = _valid(SimulationSpec, doc.get("simulation"))
+        raw_nets = doc.get("networks") if isinstance(doc.get("networks"), list) else []
+        networks = [_valid(NetworkSpec, n) for n in raw_nets]
+        name = doc.get("name") if isinstance(doc.get("name"), str) else "scenario"
+    kind = doc.get("system", {}).get("kind") if isinstance(doc.get("system"), dict) else None
+    system, parts, errs = _assemble(name, system_spec, kind if isinstance(kind, str) else None, networks, raw_nets)
+    if initial is not None and parts is not None:
+        errs += _check_initial(initial, parts)
+    raw_sim = doc.get("simulation") if isinstance(doc.get("simulation"), dict) else {}
+    sim = sim_spec.model_dump() if sim_spec is not None else {
+        k: v for k, v in raw_sim.items() if k in SimulationSpec.model_fields and ("simulation", k) not in bad}
+    opt_errs = _check_options(sim)
+    errs += opt_errs
+    if "horizon" in sim and not any(e.startswith("simulation.horizon") for e in opt_errs):
+        errs += _check_traces(networks, sim["horizon"])
+    errs = schema + [e for e in errs if e not in schema]
+    if not errs and system is not None:
+        errs = _check_memory(sc.simulation, system)
     if errs:
         raise ScenarioError(source, errs)
     return sc, system
