@@ -519,3 +519,22 @@ def test_every_problem_whose_check_does_not_depend_on_another_comes_in_one_pass(
         parse_scenario(text, "sig.toml")
     assert [e.split(":")[0] for e in ei.value.errors] == ["networks[0].nodes[0].signals"] * 2 + [
         "networks[1].nodes[0].signals"], ei.value.errors
+
+
+def test_sibling_modules_of_the_same_name_in_two_folders_are_each_their_own(tmp_path):
+    systems = []
+    for folder, gain in (("one", "1.0"), ("two", "2.0")):
+        d = tmp_path / folder
+        d.mkdir()
+        (d / "model_nqcs_same.py").write_text(PEND_MODEL.replace("+ u[0]", f"+ {gain} * u[0]"))
+        (d / "s.toml").write_text(PEND.replace("MOD", "model_nqcs_same"))
+        systems.append(load_scenario(d / "s.toml")[1])
+    f1, f2 = (s.plant.dynamics for s in systems)
+    assert f1 is not f2 and f1.__module__ != f2.__module__
+    x, u = np.zeros(2), np.ones(1)
+    assert f1(0.0, x, u, {"g": 9.81})[1] == 1.0 and f2(0.0, x, u, {"g": 9.81})[1] == 2.0
+    assert load_scenario(tmp_path / "one" / "s.toml")[1].plant.dynamics is f1          # loaded once per file
+    (tmp_path / "one" / "broken_nqcs.py").write_text("raise RuntimeError('no licence')\n")
+    (tmp_path / "one" / "b.toml").write_text(PEND.replace("MOD", "broken_nqcs"))
+    with pytest.raises(ScenarioError, match=r"cannot import it \(RuntimeError: no licence\)"):
+        load_scenario(tmp_path / "one" / "b.toml")

@@ -354,8 +354,42 @@ def _check_timing(i, t: TimingSpec) -> list[str]:
 _BASE_DIR: contextvars.ContextVar = contextvars.ContextVar("nqcs_scenario_dir", default=None)
 
 
+def _sibling(base: Path, mod: str):
+    """Module ``mod`` (``name`` or ``package.sub``) from the scenario's folder ``base``, or ``None`` if it is not there.
+
+    It is loaded under a name made from its file's path (``nqcs_scenario_<hash>_<name>``), so that two scenarios
+    in different folders with a ``model.py`` each get their own, and loaded once per process per file.
+    """
+    import hashlib
+    import importlib.util
+    import sys
+
+    top, _, rest = mod.partition(".")
+    if not top.isidentifier():
+        return None
+    if (base / top / "__init__.py").is_file():
+        file, search = base / top / "__init__.py", [str(base / top)]
+    elif (base / f"{top}.py").is_file() and not rest:
+        file, search = base / f"{top}.py", None
+    else:
+        return None
+    name = f"nqcs_scenario_{hashlib.sha256(str(file.resolve()).encode()).hexdigest()[:12]}_{top}"
+    m = sys.modules.get(name)
+    if m is None:
+        spec = importlib.util.spec_from_file_location(name, file, submodule_search_locations=search)
+        m = importlib.util.module_from_spec(spec)
+        sys.modules[name] = m
+        try:
+            spec.loader.exec_module(m)
+        except BaseException:
+            del sys.modules[name]
+            raise
+    return importlib.import_module(f"{name}.{rest}") if rest else m
+
+
 def _import(ref: str, path: str):
-    """``module:function``, the module looked up next to the scenario file first, then on ``sys.path``."""
+    """``module:function``, the module looked up next to the scenario file first (keyed by that file's path, not
+    its name), then on ``sys.path``."""
     import sys
 
     if not isinstance(ref, str) or ":" not in ref:
@@ -363,13 +397,15 @@ def _import(ref: str, path: str):
     mod, _, fn = ref.partition(":")
     base = _BASE_DIR.get()
     added = base is not None and str(base) not in sys.path
-    if added:
+    if added:                                   # for the imports of a module next to the scenario
         sys.path.insert(0, str(base))
     try:
-        obj = getattr(importlib.import_module(mod), fn)
-    except (ImportError, AttributeError) as err:
+        m = _sibling(base, mod) if base is not None else None
+        obj = getattr(m if m is not None else importlib.import_module(mod), fn)
+    except Exception as err:  # noqa: BLE001 - a user module that fails to import (or raises) is a problem of the file
         where = f" (looked next to the scenario, in {base}, and on sys.path)" if base is not None else ""
-        raise ScenarioError("scenario", [f"{path} = {ref!r}: cannot import it ({err}){where}"]) from None
+        raise ScenarioError("scenario", [f"{path} = {ref!r}: cannot import it ({type(err).__name__}: {err}){where}"]
+                            ) from None
     finally:
         if added:
             sys.path.remove(str(base))
