@@ -1,4 +1,6 @@
 """simulate_batch at the user's surface: every run a row, options validated like simulate, seeds spawned."""
+import os
+
 import numpy as np
 import pytest
 
@@ -85,3 +87,37 @@ def test_long_array_parameters_never_share_a_model():
     for bad in (dict(chunksize=-1), dict(workers=-1), dict(chunksize=0)):
         with pytest.raises(ValueError, match="must be a whole number >= 1"):
             nqcs.simulate_batch(build(), 0.5, xp0=[1.0, 0.0], xr0=[0.0, 0.0], n_runs=2, **bad)
+
+
+def dies_for(T=0.05, die=False):
+    if die:
+        os._exit(3)                      # a user function that ends its process
+    return build(T=T)
+
+
+def test_a_worker_that_dies_loses_only_its_own_run():
+    df = nqcs.simulate_batch(dies_for, 0.3, xp0=[1.0, 0.0], xr0=[0.0, 0.0], workers=2, chunksize=2,
+                             params=[dict(T=0.05), dict(die=True), dict(T=0.04), dict(T=0.03), dict(T=0.02)])
+    assert list(df["run"]) == [0, 1, 2, 3, 4]
+    assert list(df["status"]) == ["success", "error", "success", "success", "success"], df[["status", "message"]]
+    assert "the process running it died" in df.loc[1, "message"] and df.loc[1, "die"]
+
+
+def test_a_builder_that_cannot_go_to_workers_runs_here_with_a_warning():
+    with pytest.warns(RuntimeWarning, match="cannot be sent to worker processes"):
+        df = nqcs.simulate_batch(lambda **p: build(**p), 0.3, xp0=[1.0, 0.0], xr0=[0.0, 0.0], workers=2,
+                                 chunksize=1, params=[dict(T=0.05), dict(T=0.04), dict(T=0.03)])
+    assert list(df["status"]) == ["success"] * 3
+
+
+def test_a_repeated_seed_follows_the_scenario_files_rule():
+    from nqcs.scenario import ScenarioError, parse_scenario
+    from test_scenario import BASE
+
+    with pytest.raises(ValueError, match=r"seeds: seed\(s\) \[1\] given more than once to runs that differ in nothing"):
+        nqcs.simulate_batch(build(), 0.3, xp0=[1.0, 0.0], xr0=[0.0, 0.0], seeds=[1, 1], workers=1)
+    with pytest.raises(ScenarioError, match=r"simulation.seeds: seed\(s\) \[1\] given more than once to runs that"):
+        parse_scenario(BASE.replace("horizon = 1.0", "horizon = 1.0\nseeds = [1, 1]"))
+    # over different parameters or initial states a seed may repeat (common random numbers)
+    df = nqcs.simulate_batch(build(), 0.3, xp0=[[1.0, 0.0], [0.5, 0.0]], xr0=[0.0, 0.0], seeds=[1, 1], workers=1)
+    assert list(df["status"]) == ["success", "success"]

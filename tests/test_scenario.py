@@ -229,7 +229,7 @@ def test_a_delay_equal_to_the_interval_validates_and_runs(tmp_path):
 
 @pytest.mark.parametrize("old, new, path", [
     ("seeds = [0]", "seeds = [-1]", r"simulation.seeds\[0\] = -1: input should be greater than or equal to 0"),
-    ("seeds = [0]", "seeds = [1, 1]", r"simulation.seeds = \[1, 1\]: .* given more than once"),
+    ("seeds = [0]", "seeds = [1, 1]", r"simulation.seeds: seed\(s\) \[1\] given more than once"),
     ("seeds = [0]", "seeds = [true]", r"simulation.seeds\[0\] = True: input should be a valid integer"),
     ("horizon = 8.0", 'horizon = "8"', r"simulation.horizon = '8': .* must be a number"),
     ("horizon = 8.0", "horizon = 8.0\nmax_step = 0.0", r"simulation.max_step = 0.0"),

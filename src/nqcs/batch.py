@@ -60,7 +60,9 @@ def simulate_batch(system: NetworkedSystem | Callable[..., NetworkedSystem], t_f
     xp0, xr0, xc0 : array_like
         Shape ``(n,)`` (the same for every run) or ``(n_runs, n)``.
     seeds : sequence of int, optional
-        One seed per run (whole numbers >= 0). Default: run ``k`` gets the ``k``-th child of
+        One seed per run (whole numbers >= 0); a seed may repeat only over runs that differ otherwise
+        (parameters, initial states): the same run twice is refused, as in a scenario file
+        (:func:`nqcs.simulate.duplicate_seeds`). Default: run ``k`` gets the ``k``-th child of
         ``SeedSequence(seed_root)`` (``SeedSequence.spawn``), recorded in the ``spawn_key``
         column; ``nqcs.simulate(..., seed=np.random.SeedSequence(seed_root, spawn_key=(k,)))``
         redoes it.
@@ -79,12 +81,17 @@ def simulate_batch(system: NetworkedSystem | Callable[..., NetworkedSystem], t_f
 
     Every run is a row, whatever happens to it: a run whose builder or inputs raise has
     ``status = "error"`` and the exception in ``message``; the options are validated as in
-    :func:`nqcs.simulate` before anything runs. Each row carries ``nqcs_version`` and
+    :func:`nqcs.simulate` before anything runs. A worker process that dies (``os._exit`` or a
+    crash in a user function, the out-of-memory killer) breaks its pool: the finished rows are
+    kept, the runs it took with it run again in a fresh pool and, if that breaks too, one at a time,
+    so that only the run that ends its process is an ``"error"`` row saying so (with ``workers=1``
+    everything runs in this process, which such a run ends). A system or builder that cannot be
+    sent to worker processes (a lambda, a local function) runs in this process, with a warning. Each row carries ``nqcs_version`` and
     ``model_hash`` (of the system the run used).
     """
     import pandas as pd
 
-    from .simulate import _package_version, check_options, check_seed
+    from .simulate import _package_version, check_options, check_seed, duplicate_seeds
 
     if seeds is not None:
         seeds = list(seeds)                      # a generator is fine: it is read once, here
@@ -92,7 +99,8 @@ def simulate_batch(system: NetworkedSystem | Callable[..., NetworkedSystem], t_f
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1):
             raise ValueError(f"simulate_batch: {name}={v!r} must be a whole number >= 1")
     probs = check_options(t_final=t_final, max_step=max_step, max_norm=max_norm, engine=engine,
-                          seeds=seeds if seeds is not None else ())
+                          seeds=seeds if seeds is not None else (),
+                          run_keys=range(len(seeds or ())))   # repeats: against the runs' inputs, below
     if probs:
         raise ValueError("simulate_batch: " + "; ".join(m for _, m in probs))
     check_seed(seed_root, "seed_root")
@@ -122,42 +130,129 @@ def simulate_batch(system: NetworkedSystem | Callable[..., NetworkedSystem], t_f
     n = sizes.pop()
     if n < 1:
         raise ValueError(f"n_runs={n} must be at least 1")
+    plist = [None] * n if params is None else [dict(p) for p in params]
+    xp, xr, xc = (_per_run("xp0", xp0, n, "n_p"), _per_run("xr0", xr0, n, "n_r"), _per_run("xc0", xc0, n, "n_c"))
     if seeds is None:
         root = np.random.SeedSequence(seed_root)
         seeds = [(None, child) for child in root.spawn(n)]
     else:
+        # the rule scenario files follow: a seed may repeat only over runs that differ otherwise
+        dup = duplicate_seeds(seeds, [(_params_key(plist[k]), _row_key(xp[k]), _row_key(xr[k]), _row_key(xc[k]))
+                                      for k in range(n)])
+        if dup:
+            raise ValueError(f"simulate_batch: seeds: {dup}")
         seeds = [(int(sd), int(sd)) for sd in seeds]
-    plist = [None] * n if params is None else [dict(p) for p in params]
-    xp, xr, xc = (_per_run("xp0", xp0, n, "n_p"), _per_run("xr0", xr0, n, "n_r"), _per_run("xc0", xc0, n, "n_c"))
     jobs = [(k, seeds[k], plist[k], xp[k], xr[k], xc[k]) for k in range(n)]
     workers = workers or os.cpu_count() or 1
     chunksize = chunksize or max(1, min(256, math.ceil(n / (4 * workers))))
     chunks = [jobs[i:i + chunksize] for i in range(0, n, chunksize)]
     opts = dict(t_final=float(t_final), max_step=float(max_step), max_norm=float(max_norm), engine=engine,
                 version=_package_version())
+    parallel = workers > 1 and len(chunks) > 1
+    if parallel:
+        why = _unpicklable(system, plist)
+        if why:
+            import warnings
+
+            warnings.warn(f"simulate_batch: {why}; the {n} runs run one after another in this process (define the "
+                          "builder and the model's functions at module level to use worker processes, or pass "
+                          "workers=1 to silence this)", RuntimeWarning, stacklevel=2)
+            parallel = False
     rows = []
     bar = _progress(progress, n)
-    if workers == 1 or len(chunks) == 1:
+    if not parallel:
         for ch in chunks:
             rows.extend(_run_chunk(system, ch, opts))
             bar(len(ch))
     else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
         # the first run here: it compiles (or loads) the kernel and leaves it in the disk caches, so the
         # workers load it instead of each compiling it again (nqcs.kernels.generated)
         rows.extend(_run_chunk(system, chunks[0][:1], opts))
         bar(1)
         rest = [j for ch in chunks for j in ch][1:]
-        chunks = [rest[i:i + chunksize] for i in range(0, len(rest), chunksize)]
-        with ProcessPoolExecutor(max_workers=workers) as ex:
-            futs = {ex.submit(_run_chunk, system, ch, opts): len(ch) for ch in chunks}
-            for f in as_completed(futs):
-                rows.extend(f.result())
-                bar(futs[f])
+        lost = _in_pool(system, [rest[i:i + chunksize] for i in range(0, len(rest), chunksize)], opts, workers,
+                        rows, bar)
+        if lost:    # a worker died and the pool with it: its runs once more, one per task, in a fresh pool
+            lost = sorted((job for job, _ in lost), key=lambda j: j[0])
+            lost = _in_pool(system, [[j] for j in lost], opts, min(workers, len(lost)), rows, bar)
+        if lost:    # again: one worker, runs in order, so the run its process died in is known
+            _isolate(system, sorted((job for job, _ in lost), key=lambda j: j[0]), opts, rows, bar)
     bar(None)
     rows.sort(key=lambda r: r["run"])
     return pd.DataFrame(rows)
+
+
+def _row_key(a):
+    return None if a is None else np.ascontiguousarray(a, dtype=float).tobytes()
+
+
+def _unpicklable(system, plist):
+    """Why the system (or builder) and the parameters cannot be sent to worker processes, or ``None``."""
+    import pickle
+
+    try:
+        pickle.dumps((system, plist))
+    except Exception as err:  # noqa: BLE001 - a lambda, a local function, an open file, ...
+        what = "the builder" if not isinstance(system, NetworkedSystem) else "the system"
+        return f"{what} or its parameters cannot be sent to worker processes ({type(err).__name__}: {err})"
+    return None
+
+
+def _isolate(system, jobs, opts, rows, bar):
+    """Run ``jobs`` one after another in a one-worker pool; where its process dies, that run is an error row (the
+    runs before it finished, the ones after it go to a fresh pool), until every run is a row."""
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    pending = list(jobs)
+    while pending:
+        broken = []
+        with ProcessPoolExecutor(max_workers=1) as ex:
+            futs = [ex.submit(_run_chunk, system, [j], opts) for j in pending]
+            for job, f in zip(pending, futs):
+                try:
+                    rows.extend(f.result())
+                except BrokenProcessPool as err:
+                    broken.append((job, err))
+                    continue
+                except Exception as err:  # noqa: BLE001 - a result that cannot come back
+                    rows.append(_failed_row(job, opts, f"the run's result could not come back from its worker: "
+                                                       f"{type(err).__name__}: {err}"))
+                bar(1)
+        if not broken:
+            return
+        (job, err), pending = broken[0], [j for j, _ in broken[1:]]
+        rows.append(_failed_row(job, opts, f"the process running it died ({type(err).__name__}: {err}), three "
+                                           "times, the last time alone: the run ends its process (os._exit, a "
+                                           "crash in native code, the out-of-memory killer)"))
+        bar(1)
+
+
+def _failed_row(job, opts, message) -> dict:
+    return {**_row_head(job), "status": "error", "message": message, "nqcs_version": opts["version"]}
+
+
+def _in_pool(system, chunks, opts, workers, rows, bar):
+    """Run ``chunks`` in a fresh process pool, appending their rows; returns ``[(job, error)]`` of the runs whose
+    worker died (the whole pool breaks then: BrokenProcessPool) or whose result could not come back."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    lost = []
+    with ProcessPoolExecutor(max_workers=workers) as ex:
+        futs = {ex.submit(_run_chunk, system, ch, opts): ch for ch in chunks}
+        for f in as_completed(futs):
+            ch = futs[f]
+            try:
+                rows.extend(f.result())
+                bar(len(ch))
+            except BrokenProcessPool as err:
+                lost.extend((job, err) for job in ch)
+            except Exception as err:  # noqa: BLE001 - a result that cannot be sent back: those runs are rows
+                rows.extend(_failed_row(job, opts, f"the run's result could not come back from its worker: "
+                                                   f"{type(err).__name__}: {err}") for job in ch)
+                bar(len(ch))
+    return lost
 
 
 def _progress(enabled, total):
@@ -219,13 +314,19 @@ def _model_hash(sysm) -> str:
         return ""
 
 
+def _row_head(job) -> dict:
+    """The bookkeeping columns and the parameters of a run's row."""
+    k, (seed_col, _), p = job[0], job[1], job[2]
+    row = {"run": k, "seed": seed_col, "spawn_key": k if seed_col is None else None}
+    if p:
+        row.update(p)
+    return row
+
+
 def _run_chunk(system, chunk, opts):
     out = []
     for job in chunk:
-        k, (seed_col, _), p = job[0], job[1], job[2]
-        row = {"run": k, "seed": seed_col, "spawn_key": k if seed_col is None else None}
-        if p:
-            row.update(p)
+        row = _row_head(job)
         try:
             row.update(_run_one(system, job, opts))
         except Exception as err:  # noqa: BLE001 - one failing run is a row, never the end of the batch

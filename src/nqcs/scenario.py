@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Annotated, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, ValidationError, field_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, ValidationError
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "read_scenario", "parse_scenario", "build_system",
            "run_scenario", "RunInterrupted"]
@@ -235,14 +235,7 @@ class SimulationSpec(_M):
     store: Union[Literal["full", "events"], Annotated[StrictInt, Field(ge=1)]] = "full"
     seeds: list[Annotated[StrictInt, Field(ge=0)]] = Field(default_factory=lambda: [0], min_length=1)
     max_norm: _Num = Field(1e8, gt=0)
-
-    @field_validator("seeds")
-    @classmethod
-    def _distinct(cls, v):
-        dup = sorted({x for x in v if v.count(x) > 1})
-        if dup:
-            raise ValueError(f"seed(s) {dup} given more than once (each seed is one run and one results file)")
-        return v
+    # a repeated seed is refused by nqcs.simulate.duplicate_seeds (the rule simulate_batch follows too)
 
 
 class Scenario(_M):
@@ -782,7 +775,8 @@ def _check_initial(ini: InitialSpec, parts) -> list[str]:
 
 
 _OPTION_PATHS = {"t_final": "simulation.horizon", "max_step": "simulation.max_step",
-                 "max_norm": "simulation.max_norm", "store": "simulation.store", "engine": "simulation.engine"}
+                 "max_norm": "simulation.max_norm", "store": "simulation.store", "engine": "simulation.engine",
+                 "seeds": "simulation.seeds"}
 
 
 def _check_options(sim: dict) -> list[str]:

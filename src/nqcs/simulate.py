@@ -49,12 +49,36 @@ def check_seed(seed, name: str = "seed"):
     return int(seed)
 
 
+def duplicate_seeds(seeds, run_keys=None) -> str | None:
+    """The one rule for repeated seeds, shared by scenario files and :func:`nqcs.simulate_batch`.
+
+    A seed given twice to runs that are otherwise the same is the same run twice: refused (the message
+    says which). ``run_keys``: one hashable key per run for everything else that run gets (parameters,
+    initial states); ``None``: the runs differ by their seed only, as a scenario file's do (each seed
+    there is one run and one results file). A batch may repeat a seed over different parameters.
+    """
+    keys = [None] * len(seeds) if run_keys is None else list(run_keys)
+    seen, dup = set(), set()
+    for sd, key in zip(seeds, keys):
+        if isinstance(sd, np.random.SeedSequence) or sd is None:
+            continue
+        k = (int(sd), key)
+        if k in seen:
+            dup.add(int(sd))
+        seen.add(k)
+    if not dup:
+        return None
+    return (f"seed(s) {sorted(dup)} given more than once to runs that differ in nothing else: the same run twice "
+            "(each seed is one run" + (" and one results file)" if run_keys is None else ")"))
+
+
 def check_options(*, t_final, max_step=1e-3, max_norm=1e8, store="full", engine="auto", method="rk4",
-                  rtol=1e-10, atol=1e-12, seeds=()) -> list[tuple[str, str]]:
+                  rtol=1e-10, atol=1e-12, seeds=(), run_keys=None) -> list[tuple[str, str]]:
     """Every problem with a run's options, as ``(option, message)`` pairs; empty when all are fine.
 
     The one definition shared by :func:`simulate`, :func:`nqcs.simulate_batch` and scenario
-    files (``nqcs validate`` accepts exactly what ``nqcs run`` can run).
+    files (``nqcs validate`` accepts exactly what ``nqcs run`` can run); repeated seeds by
+    :func:`duplicate_seeds` (``run_keys`` as there).
     """
     out = []
 
@@ -74,8 +98,13 @@ def check_options(*, t_final, max_step=1e-3, max_norm=1e8, store="full", engine=
         out.append(("engine", f"unknown engine {engine!r}; valid: {list(ENGINES)}"))
     if method not in METHODS:
         out.append(("method", f"unknown method {method!r}; valid: {list(METHODS)}"))
+    n_bad = len(out)
     for k, sd in enumerate(seeds):
         check(f"seeds[{k}]", check_seed, sd, f"seeds[{k}]")
+    if len(out) == n_bad:                       # every seed valid: now whether one repeats a run
+        dup = duplicate_seeds(list(seeds), run_keys)
+        if dup:
+            out.append(("seeds", dup))
     return out
 
 
