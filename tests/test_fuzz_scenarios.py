@@ -1,16 +1,22 @@
 """Fuzzing scenario files: each is rejected with errors that name a field, or runs to a complete folder.
 
 Never a traceback. Hypothesis mutates a valid scenario (values replaced by wrong types, NaN, inf,
-negative, huge or empty ones; keys deleted or invented), breaks the TOML text or its bytes.
+negative, huge or empty ones; keys deleted or invented; names with rich markup, emoji codes, mathtext
+or HTML), breaks the TOML text or its bytes. Every error names a field path (or the file, for text
+that is not TOML or not UTF-8); a sample goes through the CLI (exit 2 and nothing written, or a
+complete folder).
 ``make test`` runs a few hundred examples; ``make fuzz`` (``NQCS_FUZZ_EXAMPLES=10000``) many more.
 """
 import copy
 import json
 import math
 import os
+import re
 
 from hypothesis import HealthCheck, given, settings, strategies as st
+from typer.testing import CliRunner
 
+from nqcs.cli import app
 from nqcs.scenario import ScenarioError, load_scenario, run_scenario
 
 N = int(os.environ.get("NQCS_FUZZ_EXAMPLES", "200"))
@@ -41,6 +47,15 @@ WEIRD = st.one_of(
                      True, [], [[]], {}, [1.0] * 50, [[1.0, 2.0, 3.0]], {"kind": "bogus"}, "module:nothing"]),
     st.floats(allow_nan=True, allow_infinity=True), st.integers(-10, 10 ** 6), st.text(max_size=8),
     st.lists(st.floats(-1e3, 1e3), max_size=4))
+
+
+#: Names a user may give that a renderer could read as markup: rich, emoji codes, matplotlib mathtext, HTML.
+MARKUP_NAMES = ["net[/red]", "net[red]", "[bold]x[/bold]", ":smile:", "a$^$", "$x$", "<b>&amp;</b>", "[link=x]y"]
+
+#: An error names the field (``networks[0].timing.delay_max``, ``simulation``) or, for text that is not a
+#: TOML file in UTF-8, the file.
+_KEY = r'(?:[\w-]+|"(?:[^"\\]|\\.)*")(?:\[\d+\])*'
+FIELD = re.compile(rf"^(?:{_KEY}(?:\.{_KEY})*|\(top level\))(?: = |: |/)|^(?:not valid TOML|not a text file in UTF-8)")
 
 
 def _paths(doc, prefix=()):
@@ -90,8 +105,12 @@ def scenario_bytes(draw):
     for _ in range(draw(st.integers(0, 3))):
         paths = _paths(doc)
         path, _ = draw(st.sampled_from(paths))
-        action = draw(st.sampled_from(["replace", "replace", "delete", "invent"]))
-        if action == "delete" and not isinstance(path[-1], int):
+        action = draw(st.sampled_from(["replace", "replace", "delete", "invent", "markup-name"]))
+        if action == "markup-name":
+            names = [p for p, v in paths if p and p[-1] == "name" and isinstance(v, str)]
+            if names:
+                _set(doc, draw(st.sampled_from(names)), draw(st.sampled_from(MARKUP_NAMES)))
+        elif action == "delete" and not isinstance(path[-1], int):
             _set(doc, path, None, delete=True)
         elif action == "invent":
             parent = doc
@@ -115,17 +134,32 @@ def scenario_bytes(draw):
 
 @settings(max_examples=N, deadline=None, derandomize=not os.environ.get("NQCS_FUZZ_RANDOM"),
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-@given(scenario_bytes())
-def test_a_scenario_file_is_rejected_by_field_or_runs_to_a_complete_folder(tmp_path_factory, data):
+@given(scenario_bytes(), st.integers(0, 4))
+def test_a_scenario_file_is_rejected_by_field_or_runs_to_a_complete_folder(tmp_path_factory, data, pick):
     d = tmp_path_factory.mktemp("fuzz")
     f = d / "s.toml"
     f.write_bytes(data)
+    out = d / "out"
+    via_cli = pick == 0                           # a fifth of the files through the command line
     try:
         load_scenario(f)
     except ScenarioError as err:
         assert err.errors and all(isinstance(e, str) and e.strip() for e in err.errors)
+        unnamed = [e for e in err.errors if not FIELD.match(e)]
+        assert not unnamed, f"errors that name no field: {unnamed}"
+        if via_cli:
+            for cmd in (["validate", str(f)], ["run", str(f), "--out", str(out)]):
+                r = CliRunner().invoke(app, cmd)
+                assert r.exit_code == 2 and r.exception is None or isinstance(r.exception, SystemExit), r.output
+                assert r.exit_code == 2 and "Traceback" not in r.output, r.output
+            assert not out.exists()                  # invalid input: nothing written
         return
-    summary = run_scenario(f, d / "out")
-    assert summary["complete"] and (d / "out" / "report.html").is_file()
+    if via_cli:
+        r = CliRunner().invoke(app, ["run", str(f), "--out", str(out)])
+        assert r.exit_code in (0, 1) and "the run failed" not in r.output, r.output
+        summary = json.loads((out / "summary.json").read_text())
+    else:
+        summary = run_scenario(f, out)
+    assert summary["complete"] and (out / "report.html").is_file()
     for r in summary["runs"]:
-        assert (d / "out" / r["file"]).is_file()
+        assert (out / r["file"]).is_file()

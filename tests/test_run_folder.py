@@ -181,3 +181,23 @@ def test_a_failed_run_leaves_a_folder_that_says_so_and_that_report_handles(tmp_p
     r = CliRunner().invoke(app, ["report", str(tmp_path / "o")])
     html = (tmp_path / "o" / "report.html").read_text()
     assert r.exit_code == 0 and "disk on fire" in html and "could not be drawn: ZeroDivisionError" in html
+
+
+def test_the_report_gives_the_largest_error_after_the_start_beside_the_initial_one(a_run):
+    import re
+
+    import nqcs
+
+    html = (a_run / "report.html").read_text()
+    for seed in (1, 2):
+        res = nqcs.load(a_run / "results" / f"seed_{seed}.npz")
+        eta = res.tracking_error_norm()
+        t0 = 0.1 * float(res.t[-1])
+        late = float(eta[res.t >= t0].max())
+        block = html.split(f"<h2>seed {seed}</h2>")[1]
+        m = re.search(r"initial ([\d.e+-]+), final [^,]+, largest ([\d.e+-]+) \(largest after t = ([\d.e+-]+): "
+                      r"([\d.e+-]+)\)", block)
+        assert m, block[:400]
+        assert float(m.group(1)) == pytest.approx(float(eta[0]), rel=1e-3)
+        assert float(m.group(3)) == pytest.approx(t0, rel=1e-3) and float(m.group(4)) == pytest.approx(late, rel=1e-3)
+        assert late < float(m.group(2))          # here the initial error is the largest: the late one says more

@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextvars
 import difflib
 import importlib
+import json
 import math
 import platform
 import re
@@ -253,16 +254,27 @@ _TAGS = {"uniform", "none", "time", "paper-etm", "robot-arms-etm", "linear", "py
          "literal['full','events']", "constrained-int"}
 
 
+def _is_tag(part) -> bool:
+    """A union member's tag in a pydantic error location (``list[literal[...]]``, ``WeightedWSpec``), not a field."""
+    return isinstance(part, str) and (part in _TAGS or part.startswith(("function-", "literal[", "union["))
+                                      or "[" in part or part in _SPEC_NAMES)
+
+
 def _path(loc) -> str:
     out = ""
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif isinstance(part, str) and (part in _TAGS or part.startswith(("function-", "literal[", "union["))):
+        elif _is_tag(part):
             continue   # a union's tag, not a field
-        else:
-            out += ("." if out else "") + str(part)
+        else:                                  # a key TOML writes bare, else quoted as TOML would (" ame")
+            key = str(part)
+            key = key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else json.dumps(key)
+            out += ("." if out else "") + key
     return out or "(top level)"
+
+
+_SPEC_NAMES = {name for name, obj in list(globals().items()) if isinstance(obj, type) and issubclass(obj, BaseModel)}
 
 
 def _models(ann) -> list:
