@@ -16,6 +16,14 @@ import nqcs.scenario as S
 from nqcs.cli import app
 
 
+@pytest.fixture(scope="module")
+def a_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("run")
+    out = d / "o"
+    S.run_scenario(_two_seeds(d), out)
+    return out
+
+
 def _state(out):
     return json.loads((out / "summary.json").read_text())
 
@@ -38,17 +46,21 @@ def test_a_run_redone_in_place_keeps_its_scenario_file(tmp_path):
 
 
 @pytest.mark.parametrize("where", ["clear", "scenario.toml", "versions", "simulate"])
-def test_ctrl_c_anywhere_after_the_folder_is_touched_leaves_it_saying_interrupted(where, tmp_path, monkeypatch):
+def test_ctrl_c_anywhere_after_the_folder_is_touched_leaves_it_saying_interrupted(where, a_run, tmp_path,
+                                                                                   monkeypatch):
+    import shutil
+
     f = _two_seeds(tmp_path)
     out = tmp_path / "o"
-    assert CliRunner().invoke(app, ["run", str(f), "--out", str(out)]).exit_code == 0   # a previous run to replace
+    shutil.copytree(a_run, out)                   # a previous run to replace
 
     def stop(*a, **k):
         raise KeyboardInterrupt
 
     if where == "clear":
         real = Path.mkdir
-        monkeypatch.setattr(Path, "mkdir", lambda self, *a, **k: stop() if self.name == "results" else real(self, *a, **k))
+        monkeypatch.setattr(Path, "mkdir",
+                            lambda self, *a, **k: stop() if self.name == "results" else real(self, *a, **k))
     elif where == "scenario.toml":
         import nqcs.fileio as fio
         orig = fio.write_text
@@ -102,14 +114,6 @@ def test_sigint_to_nqcs_run_exits_130_with_a_message_and_an_interrupted_folder(t
     assert _state(out)["state"] == "interrupted"
 
 
-@pytest.fixture(scope="module")
-def a_run(tmp_path_factory):
-    d = tmp_path_factory.mktemp("run")
-    out = d / "o"
-    S.run_scenario(_two_seeds(d), out)
-    return out
-
-
 @pytest.mark.parametrize("damage, says", [
     (lambda o: (o / "meta.json").write_text("[1]"), "meta.json: damaged (must be a JSON object, got list)"),
     (lambda o: (o / "meta.json").write_bytes(b'{"a": "\xff"}'), "meta.json: damaged (not UTF-8 text"),
@@ -144,6 +148,7 @@ def _strict(text):
     return json.loads(text, parse_constant=lambda c: pytest.fail(f"summary.json holds {c}: not standard JSON"))
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
 def test_a_huge_initial_state_diverges_into_a_complete_folder_with_a_report(tmp_path):
     f = tmp_path / "huge.toml"
     f.write_text(BASE.replace("xp0 = [1.0, 0.0]", "xp0 = [1e308, 1e308]"))
@@ -156,7 +161,8 @@ def test_a_huge_initial_state_diverges_into_a_complete_folder_with_a_report(tmp_
     assert html.count("data:image/png") == 5
     (tmp_path / "o" / "report.html").unlink()
     r = CliRunner().invoke(app, ["report", str(tmp_path / "o")])
-    assert r.exit_code == 0 and "final not finite (null in summary.json)" in (tmp_path / "o" / "report.html").read_text()
+    assert r.exit_code == 0
+    assert "final not finite (null in summary.json)" in (tmp_path / "o" / "report.html").read_text()
 
 
 def test_a_failed_run_leaves_a_folder_that_says_so_and_that_report_handles(tmp_path, monkeypatch):

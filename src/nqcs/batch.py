@@ -86,7 +86,8 @@ def simulate_batch(system: NetworkedSystem | Callable[..., NetworkedSystem], t_f
     kept, the runs it took with it run again in a fresh pool and, if that breaks too, one at a time,
     so that only the run that ends its process is an ``"error"`` row saying so (with ``workers=1``
     everything runs in this process, which such a run ends). A system or builder that cannot be
-    sent to worker processes (a lambda, a local function) runs in this process, with a warning. Each row carries ``nqcs_version`` and
+    sent to worker processes (a lambda, a local function) runs in this process, with a warning.
+    Each row carries ``nqcs_version`` and
     ``model_hash`` (of the system the run used).
     """
     import pandas as pd

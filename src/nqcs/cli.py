@@ -396,7 +396,8 @@ def _tradeoff_figure(path, results):
             continue
         pts = [(d, t) for d, t in zip(tr["Delta"], tr["T"]) if t is not None]
         if pts:
-            line, = ax.plot([p[0] for p in pts], [p[1] for p in pts], "-o", ms=3, label=plain(f"{tr['name']}: best phi(0)"))
+            line, = ax.plot([p[0] for p in pts], [p[1] for p in pts], "-o", ms=3,
+                            label=plain(f"{tr['name']}: best phi(0)"))
             drawn = True
         b = r["bound"]
         if b["certified"]:                      # the table's pair, so that figure and table agree

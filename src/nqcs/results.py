@@ -350,7 +350,8 @@ def load(path) -> SimulationResult:
         with open(path, "rb") as fh:
             head = fh.read(6)
     except IsADirectoryError:
-        raise ResultFileError(f"{path}: is a folder, not an nqcs result (.npz written by SimulationResult.save)") from None
+        raise ResultFileError(f"{path}: is a folder, not an nqcs result (.npz written by SimulationResult.save)"
+                              ) from None
     except FileNotFoundError:
         raise
     except OSError as err:

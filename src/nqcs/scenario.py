@@ -771,7 +771,8 @@ def _check_initial(ini: InitialSpec, parts) -> list[str]:
     """The initial states against the dimensions of the parts that were built."""
     errs = []
     dims = {"xp0": parts["plant"].n_states if parts["plant"] is not None else None,
-            "xr0": (parts["ref"] or parts["plant"]).n_states if parts["plant"] is not None and parts["ref_ok"] else None,
+            "xr0": (parts["ref"] or parts["plant"]).n_states if parts["plant"] is not None and parts["ref_ok"]
+            else None,
             "xc0": parts["ctrl"].n_states if parts["ctrl"] is not None else None}
     for key, n in dims.items():
         v = getattr(ini, key)
@@ -796,7 +797,8 @@ def _check_options(sim: dict) -> list[str]:
     from .simulate import check_options
 
     given = {"t_final": sim.get("horizon", 1.0), "max_step": sim.get("max_step", 1e-3),
-             "max_norm": sim.get("max_norm", 1e8), "store": sim.get("store", "full"), "engine": sim.get("engine", "auto"),
+             "max_norm": sim.get("max_norm", 1e8), "store": sim.get("store", "full"),
+             "engine": sim.get("engine", "auto"),
              "seeds": list(sim.get("seeds", ()))}
     have = {"t_final": "horizon" in sim, "max_step": "max_step" in sim, "max_norm": "max_norm" in sim,
             "store": "store" in sim, "engine": "engine" in sim}
@@ -832,7 +834,8 @@ def _check_memory(sim: SimulationSpec, system) -> list[str]:
         model = compile_model(system)
     except Exception as err:  # noqa: BLE001 - whatever a user function raises is a problem of the file
         return [f"system: {type(err).__name__}: {err}"]
-    est = memory_estimate(model, sim.horizon, _store_every(sim.store), "reference" if sim.engine == "reference" else "fast")
+    est = memory_estimate(model, sim.horizon, _store_every(sim.store),
+                          "reference" if sim.engine == "reference" else "fast")
     avail = 0.8 * _available_memory()
     if est["bytes"] > avail:
         return [f"simulation: a run needs about {est['bytes'] / 2 ** 30:.3g} GiB ({est['samples']:.4g} sampling "
