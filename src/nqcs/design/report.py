@@ -7,12 +7,11 @@ shown beside them.
 """
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 from . import theorem1 as design
-from ..fileio import write_text
+from ..fileio import save_figure, write_json
 from ..examples import robot_arms as ra
 
 __all__ = ["compute", "check_plan", "write", "PROTOCOLS"]
@@ -184,7 +183,7 @@ def _tradeoff_plot(path, designed):
     axes[0].set_ylabel("MASP T_i (nqcs: largest certified; x: printed)")
     fig.suptitle("Theorem 1: MASP-MAD trade-off (eq 28-29)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -205,7 +204,7 @@ def _empirical_plot(path, emp):
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -224,7 +223,7 @@ def write(out: Path, designed: dict, checks: list, emp: dict, opts) -> str:
     consts = [{k: r[k] for k in ("protocol", "network", "name", "formula", "computed", "paper", "match", "used",
                                  "conflict")}
               for r in designed["constants"]]
-    write_text(out / "constants.json", json.dumps(consts, indent=2))
+    write_json(out / "constants.json", consts)
     mm = []
     for e in designed["masp_mad"]:
         comp = e["computed"]
@@ -235,10 +234,9 @@ def write(out: Path, designed: dict, checks: list, emp: dict, opts) -> str:
                                                            "Delta_29b", "lambda_bar", "rho_bar")},
                    "optimized_phi0": e["optimized"], "paper": e["paper"], "gap": e["gap"],
                    "certified_for": CONSTANTS_READING, "by_reading": e["by_reading"]})
-    write_text(out / "masp_mad.json", json.dumps(mm, indent=2))
-    write_text(out / "tradeoff.json", json.dumps(
-        [{"protocol": e["protocol"], "network": e["network"], **e["tradeoff"]} for e in designed["masp_mad"]],
-        indent=2))
+    write_json(out / "masp_mad.json", mm)
+    write_json(out / "tradeoff.json",
+               [{"protocol": e["protocol"], "network": e["network"], **e["tradeoff"]} for e in designed["masp_mad"]])
     _tradeoff_plot(out / "tradeoff.png", designed)
     by_proto = {}
     for c in checks:
@@ -256,7 +254,7 @@ def write(out: Path, designed: dict, checks: list, emp: dict, opts) -> str:
                  "not_certified": [{"w_reading": rd, "reason": r, "detail": designed["readings"][rd]["detail"]}
                                    for rd, r in uncert.items()],
                  "empirical_masp": emp_doc}
-    write_text(out / "design_checks.json", json.dumps(check_doc, indent=2))
+    write_json(out / "design_checks.json", check_doc)
     _empirical_plot(out / "empirical_masp.png", emp)
 
     L = ["", "## Theorem 1: constants, MASP and MAD, recomputed", "",
