@@ -147,3 +147,18 @@ def test_weighted_w_omega_is_checked_against_the_network():
 def test_a_channel_given_twice_is_refused(make):
     with pytest.raises(ValueError, match=r"channel\(s\) \['eta'\] given more than once"):
         make(("eta", "eta"))
+
+
+@pytest.mark.parametrize("decision", [False, True, np.False_, np.array(True)])
+def test_a_trigger_returning_a_bool_is_a_type_error_naming_it(decision):
+    """A bool is a decision, not Gamma_i: False would read as Gamma = 0 >= 0 and send every sample."""
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class BoolTrigger(nqcs.Trigger):
+        def evaluate(self, z, e, mu, m, kappa, layout):
+            return decision
+
+    with pytest.raises(TypeError, match=r"network 'net': trigger BoolTrigger returned .* at t=0\.05; evaluate must "
+                                        r"return one number, Gamma_i \(eq 25\), not a bool"):
+        nqcs.simulate(linear_loop(trigger=BoolTrigger()), 0.5, xp0=[1.0, 0.0], xr0=[0.0, 0.0])

@@ -202,10 +202,13 @@ def _sample(model, net, t, j, x, zhat, m_all):
     m_i = m_all[spec.gidx]
     out = spec.network.trigger.evaluate(zi, ei, net.mu.copy(), m_i, net.kappa, spec.layout)
     try:
+        if isinstance(out, (bool, np.bool_)) or getattr(out, "dtype", None) == np.bool_:
+            raise TypeError                  # a decision, not Gamma_i: False would read as 0 >= 0, "transmit"
         gamma = float(out)
     except (TypeError, ValueError):
         raise TypeError(f"network '{spec.network.name}': trigger {type(spec.network.trigger).__name__} returned "
-                        f"{out!r} at t={float(t)!r}; evaluate must return one number, Gamma_i (eq 25)") from None
+                        f"{out!r} at t={float(t)!r}; evaluate must return one number, Gamma_i (eq 25), "
+                        "not a bool (the sample is sent iff Gamma_i >= 0)") from None
     if math.isnan(gamma):
         raise ValueError(nonfinite_message(spec.network, t, True))
     tx = bool(gamma >= 0.0)                                  # Upsilon(Gamma_i)
