@@ -113,3 +113,36 @@ def test_a_plant_feedthrough_is_refused_rather_than_ignored():
     net = nqcs.Network("bus", [nqcs.Node("y", ["yp", "yr"]), nqcs.Node("u", ["uc"])], T=0.05)
     with pytest.raises(ValueError, match=r"plant 'p': a feedthrough D != 0 is not supported"):
         nqcs.NetworkedSystem(plant=plant, controller=nqcs.System.static_gain([[-1, -1, 1, 1]]), networks=[net])
+
+
+_A, _B, _I = np.array([[0.0, 1.0], [-2.0, -1.0]]), np.array([[0.0], [1.0]]), np.eye(2)
+
+
+@pytest.mark.parametrize("dyn, out, match", [
+    (lambda: nqcs.LinearMap([[0.0, np.nan], [0.0, 0.0]], _B), None, r"LinearMap: M\[0, 1\]=nan must be finite"),
+    (lambda: nqcs.LinearMap(_A, [[0.0], [np.inf]]), None, r"LinearMap: N\[1, 0\]=inf must be finite"),
+    (lambda: nqcs.LinearMap([0.0, 1.0], _B), None, r"LinearMap: M has shape \(1, 2\) and N \(2, 1\) \(a 1-d array "
+                                                   r"is one row\)"),
+    (lambda: nqcs.LinearMap(np.zeros((2, 2, 1)), _B), None, r"LinearMap: M must be 2-d, got shape \(2, 2, 1\)"),
+    (lambda: nqcs.LinearMap([0.0, 1.0], [1.0]), None,
+     r"system 'lm': dynamics is a LinearMap whose M has shape \(1, 2\), expected \(2, 2\) \(n_states x n_states\)"),
+    (lambda: nqcs.LinearMap(np.eye(3), np.zeros((3, 1))), None,
+     r"system 'lm': dynamics is a LinearMap whose M has shape \(3, 3\), expected \(2, 2\)"),
+    (lambda: nqcs.LinearMap(_A, np.zeros((2, 2))), None,
+     r"system 'lm': dynamics is a LinearMap whose N has shape \(2, 2\), expected \(2, 1\) \(n_states x n_inputs\)"),
+    (None, lambda: nqcs.LinearMap(np.zeros((2, 3)), np.zeros((2, 1))),
+     r"system 'lm': output is a LinearMap whose M has shape \(2, 3\), expected \(2, 2\) \(n_outputs x n_states\)"),
+])
+def test_a_linear_map_is_checked_like_system_linear(dyn, out, match):
+    """One rule for LinearMap and System.linear: finite 2-d matrices whose shapes fit the system they are in."""
+    with pytest.raises(ValueError, match=match):
+        nqcs.System(n_states=2, n_inputs=1, n_outputs=2, dynamics=(dyn or (lambda: nqcs.LinearMap(_A, _B)))(),
+                    output=(out or (lambda: nqcs.LinearMap(_I, np.zeros((2, 1)))))(), name="lm")
+
+
+def test_a_linear_map_changed_in_place_is_checked_when_attached():
+    lm = nqcs.LinearMap(_A, _B)
+    lm.M[0, 0] = np.inf
+    with pytest.raises(ValueError, match=r"system 'lm': dynamics M\[0, 0\]=inf must be finite"):
+        nqcs.System(n_states=2, n_inputs=1, n_outputs=2, dynamics=lm, output=nqcs.LinearMap(_I, np.zeros((2, 1))),
+                    name="lm")

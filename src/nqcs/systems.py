@@ -51,11 +51,23 @@ class LinearMap:
     """The callable ``(t, x, u, params) -> M x + N u``: linear dynamics or output.
 
     Kept as an object (not a closure) so that systems stay picklable and a
-    compiled engine can recognise linear pieces.
+    compiled engine can recognise linear pieces. ``M`` and ``N`` follow the
+    rule of :meth:`System.linear`: finite 2-d float matrices (a 1-d input is
+    one row) with one row per output of the map; the :class:`System` they are
+    given to checks their columns against its states and inputs.
     """
 
     M: np.ndarray
     N: np.ndarray
+
+    def __post_init__(self):
+        M = _matrix("LinearMap", "M", self.M, allow_empty=True)
+        N = _matrix("LinearMap", "N", self.N, allow_empty=True)
+        if M.shape[0] != N.shape[0]:
+            raise ValueError(f"LinearMap: M has shape {M.shape} and N {N.shape} (a 1-d array is one row); both "
+                             "need one row per entry of M x + N u")
+        object.__setattr__(self, "M", M)
+        object.__setattr__(self, "N", N)
 
     def __call__(self, t, x, u, params):  # noqa: D102 - signature in module docstring
         return self.M @ x + self.N @ u
@@ -80,6 +92,16 @@ def _matrix(where, name, value, *, column=False, allow_empty=False) -> np.ndarra
         r, c = bad[0]
         raise ValueError(f"{where}: {name}[{r}, {c}]={float(M[r, c])!r} must be finite")
     return M
+
+
+def _check_linear_map(where, what, fn, rows, n_states, n_inputs) -> None:
+    """``fn.M`` is ``rows x n_states`` and ``fn.N`` is ``rows x n_inputs``, both finite (named in errors)."""
+    r = "n_states" if what == "dynamics" else "n_outputs"
+    for name, shape, c in (("M", (rows, n_states), "n_states"), ("N", (rows, n_inputs), "n_inputs")):
+        M = _matrix(where, f"{what} {name}", getattr(fn, name), allow_empty=True)  # again: arrays are mutable
+        if M.shape != shape:
+            raise ValueError(f"{where}: {what} is a LinearMap whose {name} has shape {M.shape}, expected {shape} "
+                             f"({r} x {c})")
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,6 +160,9 @@ class System:
             raise ValueError(f"{where}: a static system (n_states=0) takes dynamics=None")
         if not isinstance(self.params, Mapping):
             raise TypeError(f"{where}: params must be a mapping, got {type(self.params).__name__}")
+        for what, fn, rows in (("dynamics", self.dynamics, self.n_states), ("output", self.output, self.n_outputs)):
+            if isinstance(fn, LinearMap):
+                _check_linear_map(where, what, fn, rows, self.n_states, self.n_inputs)
         object.__setattr__(self, "state_names", _names(where, "state_names", self.state_names, self.n_states, "x"))
         object.__setattr__(self, "input_names", _names(where, "input_names", self.input_names, self.n_inputs, "u"))
         object.__setattr__(self, "output_names", _names(where, "output_names", self.output_names, self.n_outputs, "y"))
