@@ -61,8 +61,9 @@ class LinearMap:
     N: np.ndarray
 
     def __post_init__(self):
-        M = _matrix("LinearMap", "M", self.M, allow_empty=True)
-        N = _matrix("LinearMap", "N", self.N, allow_empty=True)
+        # copies: the map owns its matrices, a caller's array changed later does not change the system
+        M = _matrix("LinearMap", "M", self.M, allow_empty=True).copy()
+        N = _matrix("LinearMap", "N", self.N, allow_empty=True).copy()
         if M.shape[0] != N.shape[0]:
             raise ValueError(f"LinearMap: M has shape {M.shape} and N {N.shape} (a 1-d array is one row); both "
                              "need one row per entry of M x + N u")
