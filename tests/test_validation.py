@@ -141,8 +141,47 @@ def test_a_linear_map_is_checked_like_system_linear(dyn, out, match):
 
 
 def test_a_linear_map_changed_in_place_is_checked_when_attached():
-    lm = nqcs.LinearMap(_A, _B)
+    mine = _A.copy()
+    lm = nqcs.LinearMap(mine, _B)
+    mine[0, 0] = np.nan                   # the map owns a copy: the caller's array is not the system's
+    assert lm.M[0, 0] == 0.0
     lm.M[0, 0] = np.inf
     with pytest.raises(ValueError, match=r"system 'lm': dynamics M\[0, 0\]=inf must be finite"):
         nqcs.System(n_states=2, n_inputs=1, n_outputs=2, dynamics=lm, output=nqcs.LinearMap(_I, np.zeros((2, 1))),
                     name="lm")
+
+
+def _out_additive(t, x, u, p):
+    return np.array([x[0] + 5.0 * u[0], x[1]])
+
+
+def _out_bilinear(t, x, u, p):
+    return np.array([x[0] * (1.0 + u[0]), x[1]])
+
+
+def _out_state_only(t, x, u, p):
+    return np.array([x[0], np.sin(x[1])])
+
+
+def _dyn(t, x, u, p):
+    return _A @ x + _B @ u
+
+
+@pytest.mark.parametrize("role", ["plant", "reference"])
+@pytest.mark.parametrize("out, shown", [(_out_additive, r"at t=0, x=\[0\. 0\.\]: y=\[0\. 0\.\] with u=0, "
+                                                       r"y=\[5\. 0\.\] with u=\[1\.\]"),
+                                        (_out_bilinear, r"at t=0, x=\[1\. 1\.\]")])
+def test_an_output_that_reads_u_is_refused_rather_than_dropped(role, out, shown):
+    """eq (2)-(3), y = g(x): the engines call the output with u = 0, so a feedthrough would vanish silently."""
+    user = nqcs.System(n_states=2, n_inputs=1, n_outputs=2, dynamics=_dyn, output=out, name="uses-u")
+    ok = nqcs.System(n_states=2, n_inputs=1, n_outputs=2, dynamics=_dyn, output=_out_state_only, name="ok")
+    kw = {"plant": user, "reference": ok} if role == "plant" else {"plant": ok, "reference": user}
+    net = nqcs.Network("bus", [nqcs.Node("y", ["yp", "yr"]), nqcs.Node("u", ["uc"])], T=0.05)
+    sysm = nqcs.NetworkedSystem(controller=pd_controller(), networks=[net], **kw)
+    with pytest.raises(ValueError, match=rf"{role} 'uses-u': output\(t, x, u, params\) depends on the input u "
+                                         rf"\({shown}.*the output must not depend on u.*move the feedthrough into "
+                                         r"the controller"):
+        nqcs.simulate(sysm, 0.1, xp0=[1.0, 0.0], xr0=[0.0, 0.0])
+    kw[role] = ok
+    assert nqcs.simulate(nqcs.NetworkedSystem(controller=pd_controller(), networks=[net], **kw), 0.1,
+                         xp0=[1.0, 0.5], xr0=[0.0, 0.0], engine="reference").success

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..networks import NetworkedSystem, NetworkLayout, Network
+from ..systems import LinearMap
 
 __all__ = ["NetSpec", "Model", "compile_model"]
 
@@ -90,4 +91,54 @@ def compile_model(system: NetworkedSystem) -> Model:
     r.check("reference", 0.0, np.zeros(r.n_states), np.zeros(r.n_inputs))
     ff.check("feedforward", 0.0, e, np.zeros(r.n_states))
     c.check("controller", 0.0, np.zeros(c.n_states), np.zeros(2 * system.n_y))
+    _check_output_ignores_input("plant", p)
+    if r is not p:
+        _check_output_ignores_input("reference", r)
     return model
+
+
+def _check_output_ignores_input(role: str, s) -> None:
+    """eq (2)-(3): ``y = g(x)``. Both engines call the output with ``u = 0``, so an output that reads ``u``
+    would lose its feedthrough without a word: probe it once with ``u = 1`` and a random ``u``.
+
+    The probes run at ``t = 0`` and ``x = 0``, then at ``x = 1`` when the output is defined, finite and
+    repeatable there (a function that fails or draws noise away from the origin is not refused for it).
+    A :class:`~nqcs.systems.LinearMap` output is skipped: its ``N != 0`` is refused when the system is built.
+    """
+    if s.n_inputs == 0 or isinstance(s.output, LinearMap):
+        return
+    where = f"{role} '{s.name}'"
+
+    def y(x, u):
+        with np.errstate(all="ignore"):
+            return np.asarray(s.output(0.0, x, u, s.params), dtype=float)
+
+    rng = np.random.default_rng(20240209)
+    probes = (np.ones(s.n_inputs), rng.standard_normal(s.n_inputs))
+    u0 = np.zeros(s.n_inputs)
+    for k, x in enumerate((np.zeros(s.n_states), np.ones(s.n_states))[: 2 if s.n_states else 1]):
+        try:
+            y0 = y(x, u0)
+            repeatable = np.array_equal(y0, y(x, u0), equal_nan=True)
+        except Exception:  # noqa: BLE001 - x = 0 was called by check(); elsewhere the output may be undefined
+            if k == 0:
+                raise
+            continue
+        if not repeatable or (k > 0 and not np.all(np.isfinite(y0))):
+            continue
+        for u in probes:
+            try:
+                yu = y(x, u)
+            except Exception as err:  # noqa: BLE001 - named below
+                raise ValueError(f"{where}: output(t, x, u, params) raised {type(err).__name__} ({err}) when called "
+                                 f"with u != 0; {_NO_FEEDTHROUGH}") from err
+            if not np.array_equal(yu, y0, equal_nan=True):
+                raise ValueError(f"{where}: output(t, x, u, params) depends on the input u (at t=0, "
+                                 f"x={np.array2string(x, precision=4)}: y={np.array2string(y0, precision=4)} with "
+                                 f"u=0, y={np.array2string(yu, precision=4)} with u="
+                                 f"{np.array2string(u, precision=4)}); {_NO_FEEDTHROUGH}")
+
+
+_NO_FEEDTHROUGH = ("the output must not depend on u: it is y = g(x) (eq 2-3) and nqcs evaluates it with u = 0, so a "
+                   "feedthrough would be dropped silently. Write the output as a function of x only and move the "
+                   "feedthrough into the controller (its output u_c sees the received y_p and y_r)")
