@@ -1,5 +1,6 @@
 """Scenario files: validation with paths, every example runs, the run folder reproduces the run, the CLI."""
 import json
+import math
 import re
 from pathlib import Path
 
@@ -200,6 +201,40 @@ def test_robot_arms_etm_constants_follow_the_arm_not_the_position():
     with pytest.raises(ScenarioError, match=r"networks\[0\].trigger.kind = 'robot-arms-etm': .* carries signals of "
                                             r"arm\(s\) \[1, 2\]"):
         parse_scenario(mixed, "mixed.toml")
+
+
+def test_robot_arms_etm_constants_follow_the_networks_own_node_count():
+    """lambda_i = max{sqrt((ell_i - 1)/ell_i), omega n + Omega} (Section V) with the network's own ell_i."""
+    from nqcs.examples import robot_arms as ra
+
+    two = FIG1.replace('{ name = "q11", signals = ["yp.q11", "yr.q11"]', '{ name = "q1", signals = ["yp.q11", '
+                       '"yr.q11", "yp.q12", "yr.q12"]', 1)
+    two = re.sub(r'\n  \{ name = "q12", signals = \["yp.q12", "yr.q12"\][^\n]*', "", two, count=1)
+    _, s = parse_scenario(two, "two.toml")
+    arm1, arm2 = s.networks
+    assert (len(arm1.nodes), len(arm2.nodes)) == (2, 3)
+    # ell = 2: sqrt(1/2) < omega n + Omega = 0.25 * 0.8 + 0.6 = 0.8; ell = 3: sqrt(2/3) = 0.8165 > 0.8
+    assert arm1.trigger.lambda_bar == pytest.approx(0.8, abs=1e-12)
+    assert arm2.trigger.lambda_bar == pytest.approx(math.sqrt(2.0 / 3.0), abs=1e-12)
+    k = {ell: ra.arm_constants("rr", 0, ell=ell) for ell in (1, 3, 4)}
+    assert (k[1]["lambda_floor"], k[1]["M"]) == (0.0, 1.0) and k[3]["M"] == pytest.approx(math.sqrt(3.0))
+    assert k[4]["lambda"] == pytest.approx(math.sqrt(0.75)) and k[4]["L0"] == pytest.approx(2 * k[4]["D"])
+    with pytest.raises(ValueError, match="ell=0: the number of nodes of an arm's network must be a positive"):
+        ra.arm_constants("tod", 0, ell=0)
+
+
+def test_robot_arms_etm_refuses_an_arm_split_across_networks():
+    split = FIG1.replace('  { name = "u1", signals = ["uc.u1", "uf.u1"]', '  # u1 moved', 1) + """
+[[networks]]
+name = "arm1u"
+protocol = "round-robin"
+timing = { law = "constant", interval_max = 0.01, delay_max = 0.0015 }
+trigger = { kind = "time" }
+nodes = [{ name = "u1", signals = ["uc.u1", "uf.u1"] }]
+"""
+    with pytest.raises(ScenarioError, match=r"networks\[0\].trigger.kind = 'robot-arms-etm': network 'arm1' carries "
+                                            r"arm 1, but network 'arm1u' carries signals of arm 1 too"):
+        parse_scenario(split, "split.toml")
 
 
 def test_robot_arms_etm_omega_is_checked_against_the_networks_own_quantizers():

@@ -465,18 +465,40 @@ def _controller_from(spec, path, n_y):
 _ARM_SIGNAL = re.compile(r"^(?:yp|yr)(?:\[(\d+)\]|\.q(\d)\d)$|^(?:uc|uf)(?:\[(\d+)\]|\.u(\d))$")
 
 
-def _arm_of(i, n) -> int:
-    """The robot arm (0 or 1) whose signals network ``n`` carries; ScenarioError if not exactly one."""
+def _signal_arm(sig):
+    """The arm (0, 1, ...) of one signal reference of the robot arms, ``None`` if it does not name one."""
+    m = _ARM_SIGNAL.match(sig)
+    if m is None:
+        return None
+    y_idx, y_arm, u_idx, u_arm = m.groups()
+    return (int(y_idx) // 2 if y_idx is not None else int(y_arm) - 1 if y_arm is not None
+            else int(u_idx) if u_idx is not None else int(u_arm) - 1)
+
+
+def _arm_of(i, n, networks=()) -> int:
+    """The robot arm (0 or 1) whose signals network ``n`` carries; ScenarioError if not exactly one, or if another
+    of ``networks`` carries signals of that arm too (the example's derivation has one network per arm)."""
     arms = set()
     for nd in n.nodes:
         for sig in nd.signals:
-            m = _ARM_SIGNAL.match(sig)
-            if m is None:
+            a = _signal_arm(sig)
+            if a is None:
                 raise ScenarioError("scenario", [f"networks[{i}].trigger.kind = 'robot-arms-etm': cannot tell the arm "
                                                  f"of signal {sig!r} (use e.g. 'yp[0]', 'yp.q11', 'uc[1]', 'uc.u2')"])
-            y_idx, y_arm, u_idx, u_arm = m.groups()
-            arms.add(int(y_idx) // 2 if y_idx is not None else int(y_arm) - 1 if y_arm is not None
-                     else int(u_idx) if u_idx is not None else int(u_arm) - 1)
+            arms.add(a)
+    if len(arms) == 1 and arms <= {0, 1}:
+        arm = next(iter(arms))
+        for k, other in enumerate(networks):
+            if k == i:
+                continue
+            sigs = [s for nd in other.nodes for s in nd.signals]
+            # a whole channel ('yp') carries both arms
+            if any(_signal_arm(s) == arm or s in ("yp", "yr", "uc", "uf") for s in sigs):
+                raise ScenarioError("scenario", [
+                    f"networks[{i}].trigger.kind = 'robot-arms-etm': network '{n.name}' carries arm {arm + 1}, but "
+                    f"network '{other.name}' carries signals of arm {arm + 1} too; the example's ETM constants "
+                    "(Section V) are derived for one network per arm: put the arm's nodes on one network, or give "
+                    "a 'paper-etm' with your own constants"])
     if len(arms) != 1 or not arms <= {0, 1}:
         raise ScenarioError("scenario", [
             f"networks[{i}].trigger.kind = 'robot-arms-etm': the example's ETM constants belong to one arm, but "
@@ -485,8 +507,9 @@ def _arm_of(i, n) -> int:
     return arms.pop()
 
 
-def _arms_trigger(i, n, nodes, params):
-    """The example's ETM for the arm network ``n`` carries, from that network's own quantizers and zooms."""
+def _arms_trigger(i, n, nodes, params, networks=()):
+    """The example's ETM for the arm network ``n`` carries, from that network's own nodes (``ell_i``),
+    quantizers and zooms."""
     from .examples import robot_arms as ra
     from .triggers import PaperETM
 
@@ -494,13 +517,13 @@ def _arms_trigger(i, n, nodes, params):
     if t.omega is not None and t.W != "example-text":
         raise ScenarioError("scenario", [f"networks[{i}].trigger.omega = {t.omega!r}: omega weighs the errors of the "
                                          "example-text W only; remove it or set W = 'example-text'"])
-    arm = _arm_of(i, n)
+    arm = _arm_of(i, n, networks)
     q = [nd for nd in nodes if nd.quantizer is not None]
     n_max = max((nd.quantizer.constants(len(nd.signals))[1] for nd in q), default=0.0)
     om_max = max((nd.zoom.omega for nd in q), default=0.0)
     try:
         k_ = ra.etm_constants(n.protocol, t.rho_fraction, params, w_omega=t.omega, error_bound=n_max,
-                              zoom_omega=om_max)[arm]
+                              zoom_omega=om_max, ell=len(nodes))[arm]
     except ValueError as err:
         raise ScenarioError("scenario", [f"networks[{i}].trigger.omega: {err}"]) from None
     return PaperETM(gamma=k_["gamma0"], rho=k_["rho"], lambda_bar=k_["lambda_bar"], W=ra.example_w(t.W, k_["omega"]))
@@ -586,7 +609,7 @@ def build_system(sc: Scenario):
                 W = WeightedW(w.omega, tuple(w.channels)) if isinstance(w, WeightedWSpec) else NormW(tuple(w))
                 trig = PaperETM(gamma=n.trigger.gamma, rho=n.trigger.rho, lambda_bar=n.trigger.lambda_bar, W=W)
             else:
-                trig = _arms_trigger(i, n, nodes, params)
+                trig = _arms_trigger(i, n, nodes, params, sc.networks)
             nets.append(Network(n.name, nodes, T=t.interval_max, Delta=t.delay_max, eps=t.interval_min, timing=law,
                                 protocol=n.protocol, trigger=trig, tau0=n.tau0))
         except ScenarioError as err:             # every network is checked: all problems in one pass

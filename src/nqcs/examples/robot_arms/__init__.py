@@ -164,6 +164,12 @@ def w_omega_default(error_bound: float = _N_MAX, zoom_omega: float = _OMEGA_MAX)
     return 0.5 * hi if math.isfinite(hi) else 0.5 * w_omega_interval()[1]
 
 
+def _ell(ell) -> int:
+    if isinstance(ell, bool) or not isinstance(ell, (int, np.integer)) or ell < 1:
+        raise ValueError(f"ell={ell!r}: the number of nodes of an arm's network must be a positive integer")
+    return int(ell)
+
+
 def _proto(protocol):
     proto = {"rr": "round-robin", "tod": "try-once-discard"}.get(protocol, protocol)
     if proto not in ("round-robin", "try-once-discard"):
@@ -172,9 +178,10 @@ def _proto(protocol):
 
 
 def arm_constants(protocol: str, arm: int, *, w_omega: float | None = None, params: Params = Params(),
-                  error_bound: float = _N_MAX, zoom_omega: float = _OMEGA_MAX) -> dict:
+                  error_bound: float = _N_MAX, zoom_omega: float = _OMEGA_MAX, ell: int = _ELL) -> dict:
     """The constants of Assumptions 5-7 for one arm, from the printed formulas (one consistent reading).
 
+    ``ell`` is the number of nodes of the arm's network (3 in the paper).
     ``D = sqrt(3) max(1 + a, c)``; ``M = sqrt(ell)`` (RR) or ``1`` (TOD);
     ``lambda = max{sqrt((ell-1)/ell), omega n + Omega}`` (the quantizer range
     ``m_i`` of the printed ``omega m n + Omega`` read as 1, the reading under
@@ -186,6 +193,7 @@ def arm_constants(protocol: str, arm: int, *, w_omega: float | None = None, para
     printed value differs, :func:`constants_table` shows it beside this one.
     """
     proto = _proto(protocol)
+    ell = _ell(ell)
     om = w_omega_default(error_bound, zoom_omega) if w_omega is None else float(w_omega)
     lo, hi = w_omega_interval(error_bound, zoom_omega)
     if not lo < om < hi:
@@ -195,23 +203,25 @@ def arm_constants(protocol: str, arm: int, *, w_omega: float | None = None, para
                          + ("; max Omega = 1 leaves no admissible omega" if zoom_omega >= 1 else ""))
     a, c = params.a[arm], params.c[arm]
     D = math.sqrt(3.0) * max(1.0 + a, c)
-    M = math.sqrt(_ELL) if proto == "round-robin" else 1.0
-    lam_floor = math.sqrt((_ELL - 1) / _ELL)
+    M = math.sqrt(ell) if proto == "round-robin" else 1.0
+    lam_floor = math.sqrt((ell - 1) / ell)
     lam = max(lam_floor, om * error_bound + zoom_omega)
     varrho0 = _VARRHO0
     varrho1 = varrho0 * M / lam
     gamma0 = math.sqrt(_PI + varrho0 * D * D)
     gamma1 = math.sqrt(_PI + varrho1 * M * D * D / lam ** 2)
     L_bar0 = 1.0 / _RHO_BAR_PRINTED[arm] - gamma0
-    return {"network": f"arm{arm + 1}", "protocol": proto, "ell": _ELL, "D": D, "M": M, "omega": om,
+    return {"network": f"arm{arm + 1}", "protocol": proto, "ell": ell, "D": D, "M": M, "omega": om,
             "lambda_floor": lam_floor, "lambda": lam, "L0": M * D, "L1": M * M * D / lam, "varrho0": varrho0,
             "varrho1": varrho1, "pi": _PI, "gamma0": gamma0, "gamma1": gamma1, "L_bar0": L_bar0}
 
 
 def etm_constants(protocol: str, rho_fraction: float = 0.5, params: Params = Params(),
                   allow_uncertified: bool = False, w_omega: float | None = None, error_bound: float = _N_MAX,
-                  zoom_omega: float = _OMEGA_MAX) -> list[dict]:
+                  zoom_omega: float = _OMEGA_MAX, ell: int = _ELL) -> list[dict]:
     """Per arm: the constants of :func:`arm_constants` plus ``rho_bar, rho, lambda_bar`` of the ETM (eq 26-27).
+
+    ``ell``: the number of nodes of the arm's network (``lambda`` and, for RR, ``M`` depend on it).
 
     ``rho = rho_fraction * rho_bar`` (the paper does not give ``rho_i``).
     ``rho_fraction >= 1`` leaves Theorem 1 (``rho_i < rho_bar_i``, eq 27) and
@@ -225,7 +235,8 @@ def etm_constants(protocol: str, rho_fraction: float = 0.5, params: Params = Par
                          "pass allow_uncertified=True to go beyond Theorem 1")
     out = []
     for i in range(2):
-        k = arm_constants(proto, i, w_omega=w_omega, params=params, error_bound=error_bound, zoom_omega=zoom_omega)
+        k = arm_constants(proto, i, w_omega=w_omega, params=params, error_bound=error_bound, zoom_omega=zoom_omega,
+                          ell=ell)
         rb = rho_bar(k["L_bar0"], k["gamma0"])
         rho = rf * rb
         certified = rf < 1.0
