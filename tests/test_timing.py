@@ -146,3 +146,44 @@ def test_a_cheap_run_with_a_tiny_eps_is_not_refused():
     res = nqcs.simulate(linear_loop(T=0.01, Delta=0.0, eps=1e-12, timing="uniform"), 10.0, xp0=[1.0, 0.0],
                         xr0=[0.0, 0.0], store="events", engine="reference")
     assert res.success and 1500 < res.samples[0] < 2500
+
+
+def test_a_tiny_eps_draws_what_the_run_uses_not_t_final_over_eps():
+    """Blocks are sized from the mean interval (eps + T)/2: memory follows the ~2000 samples, not 1e10 / eps."""
+    import tracemalloc
+
+    b = Bounds(T=0.01, Delta=0.005, eps=1e-9)
+    schedule(Uniform(), b, np.random.default_rng(0), 0.1)         # imports and compiles outside the measure
+    tracemalloc.start()
+    try:
+        times, _ = schedule(Uniform(), b, np.random.default_rng(1), 10.0)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert 1500 < times.size < 2500 and peak < 1_000_000
+
+
+class _OneByOne(nqcs.timing.TimingLaw):
+    """A law without ``block``: ``schedule`` draws it pair by pair (the reference for the blocked path)."""
+
+    def __init__(self, law):
+        self.law = law
+
+    def check(self, bounds, where):
+        self.law.check(bounds, where)
+
+    def draws(self, bounds, rng):
+        return self.law.draws(bounds, rng)
+
+
+@pytest.mark.parametrize("law", [Uniform(), Constant()])
+@pytest.mark.parametrize("tau0", [0.0, 0.004])
+def test_blocks_of_any_size_give_the_draws_one_by_one(monkeypatch, law, tau0):
+    """Many small blocks (and the block that passes the horizon) give bit for bit the pairs drawn one at a time."""
+    b = Bounds(T=0.01, Delta=0.01, eps=1e-4)
+    want = schedule(_OneByOne(law), b, np.random.default_rng(7), 8.0, tau0)
+    monkeypatch.setattr(nqcs.timing, "_MAX_BLOCK", 64)
+    got = schedule(law, b, np.random.default_rng(7), 8.0, tau0)
+    assert want[0].size > 10 * 64
+    for w, g in zip(want, got):
+        assert np.array_equal(w, g)

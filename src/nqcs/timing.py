@@ -134,6 +134,10 @@ class Constant(TimingLaw):
     def min_interval(self, bounds):
         return self.values(bounds)[0]
 
+    def mean_interval(self, bounds):
+        """The average interval (sizes the blocks :func:`schedule` draws)."""
+        return self.values(bounds)[0]
+
     def block(self, bounds, rng, n):
         """``n`` draws at once (the same values as :meth:`draws`)."""
         h, d = self.values(bounds)
@@ -162,6 +166,10 @@ class Uniform(TimingLaw):
 
     def min_interval(self, bounds):
         return bounds.eps
+
+    def mean_interval(self, bounds):
+        """The average interval, ``(eps + T)/2`` (sizes the blocks :func:`schedule` draws)."""
+        return 0.5 * (bounds.eps + bounds.T)
 
     def max_samples(self, bounds, t_final, tau0=0.0):
         """A realistic bound: intervals average ``(eps + T)/2``; 5 standard deviations of the count above it."""
@@ -300,19 +308,24 @@ def schedule(law: TimingLaw, bounds: Bounds, rng: np.random.Generator, t_final: 
     constant period ``h`` gives the correctly rounded ``k*h`` and no sample is
     lost or gained at the horizon by rounding. An instant equal to ``t_final``
     is included. Laws with a ``block(bounds, rng, n)`` method (constant,
-    uniform) are drawn in blocks, with the same values as one by one.
+    uniform) are drawn in blocks, with the same values as one by one; a block
+    covers what is left of the horizon at the law's ``mean_interval`` (plus 5 %),
+    at most ``_MAX_BLOCK`` draws, and the next block is drawn only if the
+    horizon is not reached: the memory follows the real sample count, not
+    ``t_final / eps``.
 
     A delay equal to its interval (``d = h``, legal by Assumption 2) is returned
     as the float difference of the two instants, so that ``t_j + tau_j`` lands
     exactly on ``t_{j+1}`` (:func:`arrival_times` then guarantees the order).
     """
     if hasattr(law, "block"):
-        n_est = int(min(math.ceil((t_final + tau0) / law.min_interval(bounds)) + 3, 50_000_000))
+        mean = law.mean_interval(bounds) if hasattr(law, "mean_interval") else law.min_interval(bounds)
+        n_block = _block_size(t_final + tau0, mean)
         first = True
         s = comp = 0.0
         times, delays, full = [], [], []
         while True:
-            h, d = law.block(bounds, rng, n_est)
+            h, d = law.block(bounds, rng, n_block)
             if first:
                 s = max(float(h[0]) - tau0, 0.0)
                 h, d = h[1:], d[1:]
@@ -323,6 +336,7 @@ def schedule(law: TimingLaw, bounds: Bounds, rng: np.random.Generator, t_final: 
             full.append(d[:k] >= h[:k])
             if k < h.size:          # the horizon was passed inside this block
                 break
+            n_block = _block_size(t_final - (s + comp), mean)   # what is left of the horizon
         return _exact_full_delays(np.concatenate(times), np.concatenate(delays), np.concatenate(full))
     times, delays, full = [], [], []
     it = iter(law.draws(bounds, rng))
@@ -349,6 +363,17 @@ def schedule(law: TimingLaw, bounds: Bounds, rng: np.random.Generator, t_final: 
         t = s + comp
     return _exact_full_delays(np.asarray(times, dtype=float), np.asarray(delays, dtype=float),
                               np.asarray(full, dtype=bool))
+
+
+#: The most draws :func:`schedule` takes at once (a uniform block of this size holds about 128 MiB).
+_MAX_BLOCK = 1 << 22
+
+
+def _block_size(span: float, mean: float) -> int:
+    """Draws for ``span`` of the horizon at the average interval ``mean``: 5 % and 16 more, 64 to ``_MAX_BLOCK``."""
+    if not (mean > 0 and math.isfinite(span / mean)):
+        return _MAX_BLOCK
+    return int(min(max(math.ceil(1.05 * max(span, 0.0) / mean) + 16, 64), _MAX_BLOCK))
 
 
 def _exact_full_delays(times, delays, full):
