@@ -166,6 +166,53 @@ def test_a_run_too_large_for_memory_is_refused_before_it_starts():
     assert res.samples[0] <= est["samples"] <= res.samples[0] + 2 and res.t.size <= est["rows"]
 
 
+def _wide_loop(n):
+    """A chain of ``n`` states measured through its first two: many states per stored point."""
+    A = -np.eye(n) + np.diag(np.ones(n - 1), 1)
+    plant = nqcs.System.linear(A, np.eye(n)[:, -1:], np.eye(n)[:2], name="chain")
+    net = nqcs.Network("net", [nqcs.Node("y", ["yp", "yr"]), nqcs.Node("u", ["uc"])], T=0.01, Delta=0.005)
+    return nqcs.NetworkedSystem(plant=plant, controller=nqcs.System.static_gain([[-1.0, -1.0, 1.0, 1.0]]),
+                                networks=[net])
+
+
+@pytest.mark.parametrize("engine, store, t_final, n", [("reference", "events", 4.0, 2), ("reference", "full", 2.0, 2),
+                                                       ("fast", "full", 10.0, 12)])
+def test_the_memory_estimate_covers_what_a_run_allocates(engine, store, t_final, n):
+    """What the estimate allows must not reach MemoryError: the traced peak of a run stays below it (the
+    reference engine keeps Python objects per event and per point; the compiled one copies the states)."""
+    import tracemalloc
+
+    from nqcs.compile import compile_model
+    from nqcs.simulate import memory_estimate
+
+    sysm = _wide_loop(n)
+    kw = dict(xp0=np.ones(n), xr0=np.zeros(n), engine=engine, store=store, max_step=0.01)
+    nqcs.simulate(sysm, 0.1, **kw)                                   # compile and import outside the measure
+    tracemalloc.start()
+    try:
+        res = nqcs.simulate(sysm, t_final, **kw)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    est = memory_estimate(compile_model(sysm), t_final, {"events": 0, "full": 1}[store], engine)
+    assert res.success and res.t.size <= est["rows"] and peak < est["bytes"]
+
+
+def test_a_fallback_to_the_reference_engine_is_checked_with_its_own_memory_estimate(monkeypatch):
+    import sys
+
+    from nqcs.compile import compile_model
+    from nqcs.errors import TooLargeError
+
+    sim = sys.modules["nqcs.simulate"]                                   # the module, not the function
+    sysm = linear_loop(T=0.01, Delta=0.0, trigger=ErrorThreshold(0.01))     # a user trigger: not compiled
+    model = compile_model(sysm)
+    fast, ref = (sim.memory_estimate(model, 100.0, 0, e)["bytes"] for e in ("fast", "reference"))
+    monkeypatch.setattr(sim, "_available_memory", lambda: (fast + ref) / 2 / 0.8)   # enough for fast only
+    with pytest.warns(nqcs.FallbackWarning), pytest.raises(TooLargeError, match="needs about"):
+        nqcs.simulate(sysm, 100.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0], store="events")
+
+
 def test_ctrl_c_stops_a_compiled_run_within_a_second():
     import _thread
     import threading

@@ -203,28 +203,45 @@ def _available_memory() -> float:
         return float("inf")
 
 
-#: Bytes per sampling instant besides the stored points: the schedule (instants, delays, arrivals),
-#: and two events (sampling and arrival) of the log, each with its eight fields.
-_BYTES_PER_SAMPLE = 3 * 8 + 2 * (6 * 8 + 2)
+#: Bytes per sampling instant besides the stored points: the schedule (instants, delays, arrivals) and the two
+#: events (sampling, arrival) of the log. Measured as the peak resident memory of runs with 8,000 to 200,000
+#: instants (docs/engine.md, "Memory"): about 135 B in the compiled engine (compact arrays), about 490 B in the
+#: reference engine (each event a Python tuple, then the arrays made from them); the constants add a margin.
+_BYTES_PER_SAMPLE = {"fast": 160, "reference": 560}
+
+
+def _point_bytes(model, engine: str) -> int:
+    """Bytes per stored point of the hybrid time domain, at the peak of a run (measured, with a margin).
+
+    The compiled engine writes compact rows of ``8 (2 + n_x + 4 n_z + n_mu + 3 N)`` bytes; the result
+    then copies the states (``x_p, x_r, x_c``) and its diagnostics take temporaries of that size
+    (measured: ``row + 16 n_x + 16``; ``row + 24 n_x + 32`` is used). The reference engine keeps each
+    point as a tuple of small arrays (about 1.3 kB of Python objects besides the numbers) until they
+    are stacked into the same rows (measured: 1.9 kB for 4 states, 2.2 kB for 24; ``1300 + 2 row +
+    16 n_x`` is used).
+    """
+    row = 8 * (2 + model.n_x + 4 * model.n_z + model.n_mu + 3 * len(model.nets))
+    if engine == "reference":
+        return 1300 + 2 * row + 16 * model.n_x
+    return row + 24 * model.n_x + 32
 
 
 def memory_estimate(model, t_final: float, store_every: int, engine: str = "fast") -> dict:
     """The memory a run will need, estimated before it starts (bytes; see :func:`simulate`'s ``store``).
 
-    Counts at most ``max_samples`` sampling instants per network (the smallest
-    interval its timing law may draw), two events each, and the stored points:
-    four per sampling instant with ``store="full"`` (a flow and a jump point per
-    event), every ``k``-th with ``store=k``, two with ``"events"``. The
-    reference engine keeps its points as Python objects, about three times the
-    compact rows of the compiled engine.
+    Counts at most ``max_samples`` sampling instants per network (a bound from the timing law), two events
+    each (:data:`_BYTES_PER_SAMPLE`), and the stored points (:func:`_point_bytes`): at most four per sampling
+    instant with ``store="full"`` (a flow and a jump point per event), every ``k``-th with ``store=k``, two
+    with ``"events"``. ``engine``: ``"fast"`` or ``"reference"``, whose Python objects take about four
+    times the memory per event and five to six times per stored point.
     """
+    engine = "reference" if engine == "reference" else "fast"
     n = sum(spec.network.timing.max_samples(spec.network.bounds, t_final, spec.network.tau0) for spec in model.nets)
-    row = 8 * (2 + model.n_x + 4 * model.n_z + model.n_mu + 3 * len(model.nets))
+    point = _point_bytes(model, engine)
     rows = 2.0 if store_every == 0 else (4.0 * n + 3) / store_every + 3
-    factor = 3.0 if engine == "reference" else 1.0
-    total = n * _BYTES_PER_SAMPLE + factor * rows * row
-    return {"samples": n, "rows": rows, "row_bytes": row, "bytes": total,
-            "bytes_events_only": n * _BYTES_PER_SAMPLE + factor * 2 * row}
+    per_sample = _BYTES_PER_SAMPLE[engine]
+    return {"samples": n, "rows": rows, "row_bytes": point, "bytes": n * per_sample + rows * point,
+            "bytes_events_only": n * per_sample + 2 * point}
 
 
 def _check_memory(model, t_final, store_every, engine):
@@ -293,6 +310,9 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
     if ekey not in memo:
         memo[ekey] = _choose_engine(engine, method, model)
     used, prepared, reason, prep_s = memo[ekey]
+    if used == "reference" and engine != "reference" and ("memory", t_final, store_every, "reference") not in memo:
+        _check_memory(model, t_final, store_every, "reference")   # a fallback keeps Python objects: more memory
+        memo[("memory", t_final, store_every, "reference")] = True
     if used == "fast":
         import time
 
