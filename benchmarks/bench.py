@@ -34,6 +34,15 @@ GOALS = {  # key: (description, predicate on the results)
     "user_compile_cached": ("user_compile_cached_s <= 1", lambda r: r.get("user_compile_cached_s", float("inf")) <= 1),
     "lmi_batch_reactor": ("lmi_cold_s <= 5 (batch reactor, both protocols, fresh process)",
                           lambda r: r.get("lmi_cold_s", float("inf")) <= 5),
+    "fast_vs_handwritten_13": ("fast_s <= 1.3 x handwritten_numba_s",
+                               lambda r: r["fast_s"] <= 1.3 * r["handwritten_numba_s"]),
+    "user_w": ("user_w_s <= 1.2 x fast_s", lambda r: r["user_w_s"] <= 1.2 * r["fast_s"]),
+    "generic_user": ("generic_user_s <= 2 x handwritten_numba_s",
+                     lambda r: r["generic_user_s"] <= 2 * r["handwritten_numba_s"]),
+    "rk45": ("rk45_s <= fast_s at equal or smaller final-state error",
+             lambda r: r["rk45_s"] <= r["fast_s"] and r["final_state_error"]["fast (RK45, rtol 1e-6, atol 1e-9)"]
+             <= r["final_state_error"]["fast (RK4, max_step 1e-3)"]),
+    "batch_user": ("batch_user_1000: parallel efficiency >= 0.8", lambda r: r["batch_user_efficiency"] >= 0.8),
 }
 
 USER_MODULE = """
@@ -211,6 +220,37 @@ def main(argv=None):
     log(f"fast engine, one RK4 step per flow (max_step 1e-2): {res['fast_coarse_s'] * 1e3:.2f} ms; final-state "
         f"errors against DOP853 rtol 1e-12: {res['final_state_error']}")
 
+    # issue 12: user pieces through the public API, and error-controlled steps
+    from benchmarks import user_arms as ua
+
+    user_w_sys, all_user_sys = ua.with_user_w(sysm), ua.all_user(sysm)
+    res["user_w_s"], raw["user_w_s"] = median_time(
+        lambda: nqcs.simulate(user_w_sys, 23.0, engine="fast", store="events", **kw), max(reps, 5) * 3)
+    res["generic_user_s"], raw["generic_user_s"] = median_time(
+        lambda: nqcs.simulate(all_user_sys, 23.0, engine="fast", store="events", **kw), max(reps, 5))
+    same = [nqcs.simulate(m_, 23.0, engine="fast", store="events", **kw) for m_ in (user_w_sys, all_user_sys)]
+    res["user_pieces_same_events"] = [bool(np.array_equal(r_.event_transmitted, fine.event_transmitted))
+                                      for r_ in same]
+    log(f"user W: {res['user_w_s'] * 1e3:.2f} ms; every piece a user function: {res['generic_user_s'] * 1e3:.2f} ms "
+        f"(same transmissions as the built-in case: {res['user_pieces_same_events']})")
+    rk_kw = dict(xp0=ra.XP0, xr0=ra.XR0, method="rk45", rtol=1e-6, atol=1e-9)
+    res["rk45_s"], raw["rk45_s"] = median_time(
+        lambda: nqcs.simulate(sysm, 23.0, engine="fast", store="events", **rk_kw), max(reps, 5) * 3)
+    res["final_state_error"]["fast (RK45, rtol 1e-6, atol 1e-9)"] = err(
+        nqcs.simulate(sysm, 23.0, engine="fast", store="events", **rk_kw))
+    log(f"RK45 (rtol 1e-6): {res['rk45_s'] * 1e3:.2f} ms, final-state error "
+        f"{res['final_state_error']['fast (RK45, rtol 1e-6, atol 1e-9)']:.2e}")
+    one = median_time(lambda: nqcs.simulate(all_user_sys, 23.0, engine="fast", store="events", **kw), 3)[0]
+    n_b = 1000 if not args.quick else 40
+    xpb = np.random.default_rng(1).normal(scale=0.5, size=(n_b, 4))
+    t0 = time.perf_counter()
+    nqcs.simulate_batch(all_user_sys, 23.0, xp0=xpb, xr0=ra.XR0, max_step=1e-3)
+    tb = time.perf_counter() - t0
+    res["batch_user_1000_s"] = tb * (1000 / n_b)
+    res["batch_user_efficiency"] = n_b * one / (tb * os.cpu_count())
+    log(f"batch of {n_b} user-function runs: {tb:.2f} s, parallel efficiency {res['batch_user_efficiency']:.2f} "
+        f"on {os.cpu_count()} cores (one run {one * 1e3:.1f} ms)")
+
     # sanity: every variant simulates the same closed loop
     r = nqcs.simulate(sysm, 23.0, engine="fast", store="events", **kw)
     counts = {"fast": r.transmissions.tolist(), "handwritten_numba": bl.numba_loop(23.0),
@@ -274,7 +314,11 @@ def main(argv=None):
                      "fast_full_store_over_handwritten": res["fast_full_store_s"] / res["handwritten_numba_s"],
                      "scipy_loop_over_fast": res["scipy_loop_s"] / res["fast_s"],
                      "scipy_loop_over_fast_coarse": res["scipy_loop_s"] / res["fast_coarse_s"],
-                     "reference_over_fast": res["reference_s"] / res["fast_s"]}
+                     "reference_over_fast": res["reference_s"] / res["fast_s"],
+                     "user_w_over_fast": res["user_w_s"] / res["fast_s"],
+                     "generic_user_over_handwritten": res["generic_user_s"] / res["handwritten_numba_s"],
+                     "rk45_over_fast": res["rk45_s"] / res["fast_s"],
+                     "batch_user_parallel_efficiency": res["batch_user_efficiency"]}
     if "lmi_warm_s" in res:
         res["ratios"]["lmi_solve_over_hinf_bisection"] = res["lmi_warm_s"] / res["hinf_check_s"]
     res["goals"] = {k: {"goal": d, "met": bool(f(res))} for k, (d, f) in GOALS.items()}
@@ -286,8 +330,8 @@ def main(argv=None):
             ("scipy_loop_s", res["scipy_loop_s"]), ("batch_1000_s", res["batch_1000_s"]),
             ("batch_10000_s", res["batch_10000_s"]), ("cold_compile_s", res["cold_compile_s"]),
             ("cached_start_s", res["cached_start_s"])]
-    rows += [(k, res[k]) for k in ("user_compile_cold_s", "user_compile_cached_s", "lmi_warm_s", "lmi_cold_s",
-                                   "hinf_check_s") if k in res]
+    rows += [(k, res[k]) for k in ("user_w_s", "generic_user_s", "rk45_s", "batch_user_1000_s", "user_compile_cold_s",
+                                   "user_compile_cached_s", "lmi_warm_s", "lmi_cold_s", "hinf_check_s") if k in res]
     print()
     print(f"machine: {res['machine']['cores']} cores, {res['machine']['cpu_model']}")
     print(f"{'measure':32s} {'seconds':>12s}")

@@ -1,4 +1,6 @@
 """The reference engine against the hybrid model (13): time domain, flows, jumps, divergence."""
+from dataclasses import dataclass
+
 import numpy as np
 import pytest
 from hypothesis import given, strategies as st
@@ -198,6 +200,11 @@ def test_the_memory_estimate_covers_what_a_run_allocates(engine, store, t_final,
     assert res.success and res.t.size <= est["rows"] and peak < est["bytes"]
 
 
+@dataclass(frozen=True)
+class SubZoom(nqcs.Zoom):
+    """A Zoom subclass (the compiled engine runs Zoom's own rule only: this one falls back)."""
+
+
 def test_a_fallback_to_the_reference_engine_is_checked_with_its_own_memory_estimate(monkeypatch):
     import sys
 
@@ -205,7 +212,8 @@ def test_a_fallback_to_the_reference_engine_is_checked_with_its_own_memory_estim
     from nqcs.errors import TooLargeError
 
     sim = sys.modules["nqcs.simulate"]                                   # the module, not the function
-    sysm = linear_loop(T=0.01, Delta=0.0, trigger=ErrorThreshold(0.01))     # a user trigger: not compiled
+    sysm = linear_loop(T=0.01, Delta=0.0, quantizer=nqcs.UniformQuantizer(0.05),
+                       zoom=SubZoom(mu0=1.0))                               # a Zoom subclass: not compiled
     model = compile_model(sysm)
     fast, ref = (sim.memory_estimate(model, 100.0, 0, e)["bytes"] for e in ("fast", "reference"))
     monkeypatch.setattr(sim, "_available_memory", lambda: (fast + ref) / 2 / 0.8)   # enough for fast only

@@ -177,3 +177,15 @@ def test_cli_rejects_bad_options_with_exit_code_2(tmp_path):
     assert r.exit_code == 2 and "--rho-fraction=2.0" in r.output
     assert CliRunner().invoke(app, ["version"]).output.strip() == nqcs.__version__
     assert "nqcs reproduce --out" in CliRunner().invoke(app, ["reproduce", "--help"]).output
+
+
+def test_reproduce_reports_progress_over_every_run(tmp_path):
+    from nqcs.reproduce import ReproduceOptions, reproduce
+
+    seen = []
+    reproduce(tmp_path, ReproduceOptions(horizon_scale=0.02, workers=1, rho_sweep=(0.5,), check_seeds=(0,),
+                                         variants=("example-text",), save_results=False),
+              echo=lambda msg: None, progress=lambda done, total: seen.append((done, total)))
+    totals = {t for _, t in seen}
+    assert len(totals) == 1 and seen[-1][0] == seen[-1][1] == totals.pop()
+    assert [d for d, _ in seen] == list(range(1, len(seen) + 1))         # one step per run, in order

@@ -32,3 +32,17 @@ def test_readme_batch_block_runs(tmp_path):
     code += "\nassert len(df) == 4 and set(df['status']) == {'success'}\n"
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
+
+
+def test_readme_user_w_block_runs_compiled(tmp_path):
+    blocks = _blocks()
+    code = blocks[0] + "\n" + blocks[3] + """
+import dataclasses
+s2 = nqcs.NetworkedSystem(plant=plant, controller=controller, networks=[dataclasses.replace(net, trigger=trigger)])
+r = nqcs.simulate(s2, 2.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0], seed=1, engine="fast")
+assert r.meta["engine"] == "fast" and r.success, r.meta
+ref = nqcs.simulate(s2, 2.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0], seed=1, engine="reference")
+assert (r.event_transmitted == ref.event_transmitted).all()
+"""
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr

@@ -74,7 +74,7 @@ def test_callable_shape_checked_by_name():
     (dict(t_final=float("inf")), "simulate: t_final=inf must be positive and finite"),
     (dict(xp0=[1.0]), "xp0 has length 1, expected 2"),
     (dict(xr0=[0.0, float("nan")]), r"xr0\[1\]=nan must be finite"),
-    (dict(method="euler"), r"unknown method 'euler'; valid: \['rk4', 'dop853'\]"),
+    (dict(method="euler"), r"unknown method 'euler'; valid: \['rk4', 'rk45', 'dop853'\]"),
     (dict(max_step=-1.0), "simulate: max_step=-1.0 must be positive"),
     (dict(zhat0="random"), "zhat0='random': use 'exact', 'zero' or an array of length 6"),
     (dict(zhat0=[0.0]), "zhat0 has length 1, expected 6"),

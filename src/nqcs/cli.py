@@ -56,8 +56,14 @@ def reproduce(
     if workers < 0 or not track_tol > 0:
         console.print(Text(f"--workers={workers} must be >= 0 and --track-tol={track_tol} positive", style="red"))
         raise typer.Exit(2)
-    _reproduce(out, ReproduceOptions(rho_fraction=rho_fraction, max_step=max_step, horizon_scale=horizon_scale,
-                                     workers=workers or None, track_tol=track_tol), echo=console.print)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("reproduce"), BarColumn(), MofNCompleteColumn(), TextColumn("runs"),
+                  TimeElapsedColumn(), console=console, transient=True) as bar:
+        task = bar.add_task("runs", total=None)
+        _reproduce(out, ReproduceOptions(rho_fraction=rho_fraction, max_step=max_step, horizon_scale=horizon_scale,
+                                         workers=workers or None, track_tol=track_tol), echo=bar.console.print,
+                   progress=lambda done, total: bar.update(task, completed=done, total=total))
     console.print(f"wrote {out}/report.md with table1.json/.md, fig1_rr.png, fig2_tod.png, constants.json, "
                   "masp_mad.json, tradeoff.png, design_checks.json, empirical_masp.png")
 

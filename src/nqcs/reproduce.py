@@ -296,12 +296,13 @@ def _time_variant(variant):
 
 
 def reproduce(out: Path | str, opts: ReproduceOptions = ReproduceOptions(),
-              echo: Callable[[str], None] = print) -> dict:
+              echo: Callable[[str], None] = print, progress: Callable[[int, int], None] | None = None) -> dict:
     """Run the main job and write everything under ``out``; returns the Table 1 document.
 
     Independent simulations run in ``opts.workers`` processes (every run is a
     pure function of its description and seed, so the result does not depend
-    on the number of workers).
+    on the number of workers). ``progress(done, total)`` is called as each of
+    the job's runs (cases, sweep, checks, bisections) comes back.
     """
     from .design import report as design_report
     from .design.checks import empirical_masp, run_point
@@ -331,8 +332,18 @@ def reproduce(out: Path | str, opts: ReproduceOptions = ReproduceOptions(),
                    for frac in opts.rho_sweep]
         f_checks = [ex.submit(run_point, **kw) for kw in plan["checks"]]
         f_emp = {key: ex.submit(empirical_masp, **kw) for key, kw in plan["empirical"].items()}
+        total = len(jobs) + len(f_sweep) + len(f_checks) + len(f_emp)
+        done = [0]
+
+        def got(future):
+            out_ = future.result()
+            done[0] += 1
+            if progress is not None:
+                progress(done[0], total)
+            return out_
+
         for n, (cid, rd) in enumerate(jobs, 1):
-            case, res = f_cases[(cid, rd)].result()
+            case, res = got(f_cases[(cid, rd)])
             results[(cid, rd)] = (case, res)
             timings[f"{cid} ({rd})"] = time.perf_counter() - t_start
             if opts.save_results:
@@ -355,11 +366,11 @@ def reproduce(out: Path | str, opts: ReproduceOptions = ReproduceOptions(),
             runs = {rd: results[(f"{key}-event", rd)][1] for rd in route}
             runs["time"] = results[(f"{key}-time", _time_variant(readings[0]))][1]
             _case_figure(out / ra.CASES[key]["figure"], ra.CASES[key], runs, readings[0])
-        sweep = [f.result() for f in f_sweep]
+        sweep = [got(f) for f in f_sweep]
         echo(f"rho sweep: {len(sweep)} runs done after {time.perf_counter() - t_start:.1f} s")
-        checks = [f.result() for f in f_checks]
+        checks = [got(f) for f in f_checks]
         echo(f"certified bounds simulated: {len(checks)} runs done after {time.perf_counter() - t_start:.1f} s")
-        emp = {key: f.result() for key, f in f_emp.items()}
+        emp = {key: got(f) for key, f in f_emp.items()}
         echo(f"empirical MASP by bisection: {sum(len(e['points']) for e in emp.values())} runs done after "
              f"{time.perf_counter() - t_start:.1f} s")
     write_json(out / "rho_sweep.json", {"rho_fractions": list(opts.rho_sweep), "runs": sweep})

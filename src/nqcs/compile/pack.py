@@ -52,6 +52,11 @@ def _typed_params(params, where):
                         "all scalars, all 1-d arrays or all 2-d arrays")
 
 
+def _first_line(err) -> str:
+    first = str(err).strip().splitlines()
+    return next((ln for ln in first if ln.strip()), type(err).__name__)
+
+
 def _has_file(fn) -> bool:
     import os
 
@@ -94,13 +99,27 @@ def _twin(fn, system, role, what, n_x, n_u, n_out):
             _USER_JIT[fn] = jf
         except TypeError:
             pass
-    p = _typed_params(system.params, where)
-    try:
-        out = jf(0.0, np.zeros(n_x), np.zeros(n_u), p)
-    except Exception as err:  # noqa: BLE001
-        first = str(err).strip().splitlines()
-        msg = next((ln for ln in first if ln.strip()), type(err).__name__)
-        raise NotCompilable(f"{where}: numba cannot compile {getattr(fn, '__qualname__', fn)!r}: {msg}") from None
+    # params as a named tuple read by literal keys (nqcs.compile.params: no lookup per access); a function
+    # that indexes them with a computed key gets numba's typed dict instead
+    from numba.core.errors import TypingError
+
+    from .params import params_tuple
+
+    pt = params_tuple(system.params)
+    out = None
+    for p in ([pt] if pt is not None else []) + [None]:
+        if p is None:
+            p = _typed_params(system.params, where)
+        try:
+            out = jf(0.0, np.zeros(n_x), np.zeros(n_u), p)
+            break
+        except TypingError as err:
+            if p is not pt:
+                raise NotCompilable(f"{where}: numba cannot compile {getattr(fn, '__qualname__', fn)!r}: "
+                                    f"{_first_line(err)}") from None
+        except Exception as err:  # noqa: BLE001
+            raise NotCompilable(f"{where}: numba cannot compile {getattr(fn, '__qualname__', fn)!r}: "
+                                f"{_first_line(err)}") from None
     if not (isinstance(out, np.ndarray) and out.ndim == 1 and out.dtype.kind == "f"):
         kind = type(out).__name__ if not isinstance(out, np.ndarray) else f"an array of shape {out.shape}, {out.dtype}"
         raise NotCompilable(f"{where}: {getattr(fn, '__qualname__', fn)!r} returns {kind}; the compiled engine needs a "
