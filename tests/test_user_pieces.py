@@ -187,3 +187,10 @@ def test_user_pieces_run_identically_in_both_engines(thr, step, omega, gamma, rh
     fast = nqcs.simulate(sysm, 1.5, engine="fast", **kw)
     assert fast.meta["engine"] == "fast"
     assert_same(fast, nqcs.simulate(sysm, 1.5, engine="reference", **kw))
+
+
+def test_a_w_returning_a_bool_is_an_error_not_a_number():
+    sysm = linear_loop(trigger=nqcs.PaperETM(gamma=1.0, rho=0.5, lambda_bar=0.5, W=U.bool_w))
+    with pytest.warns(nqcs.FallbackWarning, match="bool_w returns bool; it must return one number"):
+        with pytest.raises(TypeError, match="W returned the bool (True|False); it must return a number"):
+            nqcs.simulate(sysm, 0.5, **KW)

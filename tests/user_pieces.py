@@ -114,3 +114,7 @@ class SlowZoom(nqcs.Zoom):
 
     def update(self, mu, saturated):
         return 0.5 * mu
+
+
+def bool_w(e, mu, m, kappa, b, layout):
+    return bool(e[0] > 0.0)

@@ -227,6 +227,10 @@ class PaperETM(Trigger):
     def evaluate(self, z, e, mu, m, kappa, layout):
         w = self.W(e, mu, m, kappa, 0, layout)
         ph = self.phi(z, layout)
+        for what, v in (("W", w), ("phi", ph)):
+            if isinstance(v, (bool, np.bool_)):
+                raise TypeError(f"trigger 'paper-etm': {what} returned the bool {v!r}; it must return a number "
+                                "(Assumptions 5 and 7)")
         gamma = self.gamma * w * w - self.rho * self.lambda_bar * ph    # eq (25), b_i = 0
         try:
             finite = math.isfinite(float(w)) and math.isfinite(float(ph))
