@@ -194,3 +194,19 @@ def test_a_w_returning_a_bool_is_an_error_not_a_number():
     with pytest.warns(nqcs.FallbackWarning, match="bool_w returns bool; it must return one number"):
         with pytest.raises(TypeError, match="W returned the bool (True|False); it must return a number"):
             nqcs.simulate(sysm, 0.5, **KW)
+
+
+@pytest.mark.parametrize("engine", ["fast", "reference"])
+def test_a_quantizer_returning_nan_is_an_error_in_both_engines(engine):
+    sysm = linear_loop(quantizer=U.NaNQuantizer(), zoom=nqcs.Zoom(mu0=1.0))
+    with pytest.raises(ValueError, match=r"quantizer NaNQuantizer: quantize returned NaN for a finite input"):
+        nqcs.simulate(sysm, 2.0, engine=engine, xp0=[-1.0, 0.5], xr0=[0.0, 0.0])
+
+
+def test_a_quantizer_of_the_wrong_shape_names_itself_in_both_engines():
+    sysm = linear_loop(quantizer=U.ShortQuantizer(), zoom=nqcs.Zoom(mu0=1.0))
+    with pytest.raises(ValueError, match=r"quantizer ShortQuantizer: quantize returned shape \(1,\)"):
+        nqcs.simulate(sysm, 0.5, engine="reference", **KW)
+    with pytest.warns(nqcs.FallbackWarning, match="quantize must return an array of the input's shape"):
+        with pytest.raises(ValueError, match=r"quantizer ShortQuantizer: quantize returned shape \(1,\)"):
+            nqcs.simulate(sysm, 0.5, **KW)

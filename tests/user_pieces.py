@@ -118,3 +118,26 @@ class SlowZoom(nqcs.Zoom):
 
 def bool_w(e, mu, m, kappa, b, layout):
     return bool(e[0] > 0.0)
+
+
+@dataclass(frozen=True)
+class NaNQuantizer(Quantizer):
+    """Returns NaN for a negative first entry (a user's bug)."""
+
+    def quantize(self, z):
+        out = np.round(z * 10.0) / 10.0
+        if z[0] < 0.0:
+            out[0] = math.nan
+        return out
+
+    def constants(self, dim):
+        return math.inf, 0.05 * math.sqrt(dim), 0.0
+
+
+@dataclass(frozen=True)
+class ShortQuantizer(Quantizer):
+    def quantize(self, z):
+        return z[:-1].copy()
+
+    def constants(self, dim):
+        return math.inf, 0.1, 0.0

@@ -176,10 +176,21 @@ def zoom_quantize(quantizer: Quantizer | None, mu: float, z: np.ndarray) -> tupl
         scaled = z / mu
     if not np.all(np.isfinite(scaled)):
         return z.copy(), saturated
-    out = mu * quantizer.quantize(scaled)
+    q = np.asarray(quantizer.quantize(scaled), dtype=float)
+    if q.shape != z.shape:
+        raise ValueError(quantizer_fault(quantizer, f"returned shape {q.shape} for an input of shape {z.shape}"))
+    if np.any(np.isnan(q)):
+        raise ValueError(quantizer_fault(quantizer, "returned NaN for a finite input"))
+    out = mu * q
     bad = ~np.isfinite(out)                      # a level beyond the float range: the step is negligible there
     out[bad] = z[bad]
     return out, saturated
+
+
+def quantizer_fault(quantizer, what) -> str:
+    """The error for a quantizer whose answer cannot be used (both engines)."""
+    return (f"quantizer {type(quantizer).__name__}: quantize {what}; it must return an array of its input's shape "
+            "with no NaN (Assumption 3)")
 
 
 QUANTIZERS = {"uniform": UniformQuantizer}

@@ -131,9 +131,14 @@ def _interruptible(fn, info, *args, progress=None):
 
 def _shape_message(model, which):
     """The error for a user function whose output length changed during a compiled run."""
-    if which == "quantizer":
-        return ("a user quantizer's quantize(z) returned an array of another length than its input during the run; "
-                "the compiled engine stops rather than read past it")
+    if which in ("quantizer", "quantizer-nan"):
+        from ..quantizers import quantizer_fault
+
+        qs = [q for spec in model.nets for q in spec.quantizers if q is not None and type(q).__dict__.get("code") != 1]
+        q = qs[0] if len({type(q_) for q_ in qs}) == 1 else None
+        what = "returned NaN for a finite input" if which == "quantizer-nan" else \
+            "returned an array of another length than its input during the run"
+        return quantizer_fault(q, what) if q is not None else f"a user quantizer's quantize {what}"
     role, what = which.split()
     sysm = model.system
     obj = getattr(sysm, role)

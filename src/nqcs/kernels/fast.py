@@ -165,6 +165,8 @@ def _quantize_user(hq, nd, rng_m, mu, z, lo, hi, out, HP):
     if q.size != hi - lo:
         raise ValueError("nqcs-shape: quantizer")
     for k in range(lo, hi):
+        if math.isnan(q[k - lo]):
+            raise ValueError("nqcs-shape: quantizer-nan")
         o = mu * q[k - lo]
         out[k] = o if math.isfinite(o) else z[k]
     return sat

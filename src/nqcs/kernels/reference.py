@@ -270,9 +270,10 @@ def _sample(model, net, t, j, x, zhat, m_all):
             raise TypeError                  # a decision, not Gamma_i: False would read as 0 >= 0, "transmit"
         gamma = float(out)
     except (TypeError, ValueError):
+        is_bool = isinstance(out, (bool, np.bool_)) or getattr(out, "dtype", None) == np.bool_
         raise TypeError(f"network '{spec.network.name}': trigger {type(spec.network.trigger).__name__} returned "
-                        f"{out!r} at t={float(t)!r}; evaluate must return one number, Gamma_i (eq 25), "
-                        "not a bool (the sample is sent iff Gamma_i >= 0)") from None
+                        f"{out!r} at t={float(t)!r}; evaluate must return one number, Gamma_i (eq 25)"
+                        + (", not a bool (the sample is sent iff Gamma_i >= 0)" if is_bool else "")) from None
     if math.isnan(gamma):
         raise ValueError(nonfinite_message(spec.network, t, True))
     tx = bool(gamma >= 0.0)                                  # Upsilon(Gamma_i)
