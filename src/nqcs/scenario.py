@@ -31,7 +31,8 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, ValidationError, field_validator
 
-__all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "build_system", "run_scenario"]
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "parse_scenario_doc", "build_system",
+           "run_scenario"]
 
 
 class ScenarioError(ValueError):
@@ -280,11 +281,14 @@ def _models(ann) -> list:
     return [m for a in typing.get_args(ann) for m in _models(a)]
 
 
-def _fields_at(loc) -> list[str]:
-    """The valid keys of the table at ``loc[:-1]`` (following union tags), for suggestions."""
+def _fields_at(loc, root=None) -> list[str]:
+    """The valid keys of the table at ``loc[:-1]`` (following union tags), for suggestions.
+
+    ``root``: the model the path starts from (the scenario; a study file's model for :mod:`nqcs.studies`).
+    """
     import typing
 
-    models = [Scenario]
+    models = [root or Scenario]
     for part in loc[:-1]:
         if isinstance(part, int):
             continue
@@ -299,14 +303,14 @@ def _fields_at(loc) -> list[str]:
     return sorted({f for m in models for f in m.model_fields})
 
 
-def _format_errors(err: ValidationError) -> list[str]:
+def _format_errors(err: ValidationError, root=None) -> list[str]:
     out = []
     for e in err.errors(include_url=False):
         loc, typ = e["loc"], e["type"]
         path = _path(loc)
         if typ == "extra_forbidden":
             key = loc[-1]
-            valid = _fields_at(loc)
+            valid = _fields_at(loc, root)
             near = difflib.get_close_matches(str(key), valid, n=1, cutoff=0.5)
             hint = f"; did you mean '{near[0]}'?" if near else ""
             out.append(f"{path}: unknown key '{key}'{hint} (valid keys: {', '.join(valid)})")
@@ -678,6 +682,22 @@ def _parse(text, source):
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(source, [f"not valid TOML: {err}"]) from None
+    return _parse_doc(doc, source)
+
+
+def parse_scenario_doc(doc: dict, source: str = "scenario", base_dir=None):
+    """Validate a scenario already read into a dict (TOML's tables); as :func:`parse_scenario`.
+
+    Used by :mod:`nqcs.studies`, which changes fields of a base scenario before validating each point.
+    """
+    token = _BASE_DIR.set(None if base_dir is None else Path(base_dir).resolve())
+    try:
+        return _parse_doc(doc, source)
+    finally:
+        _BASE_DIR.reset(token)
+
+
+def _parse_doc(doc, source):
     try:
         sc = Scenario.model_validate(doc)
     except ValidationError as err:

@@ -24,7 +24,7 @@ import numpy as np
 from ..examples import robot_arms as ra
 from ..simulate import simulate
 
-__all__ = ["tracking_metric", "run_point", "check_bounds", "empirical_masp"]
+__all__ = ["tracking_metric", "run_point", "check_bounds", "empirical_masp", "largest_scale"]
 
 
 def tracking_metric(res, window: float = 5.0) -> float:
@@ -93,12 +93,26 @@ def empirical_masp(protocol: str, T_base, Delta, *, track_tol: float = 1.0, hori
     out = {"protocol": protocol, "w_reading": w_reading, "T_base": list(Tb), "Delta": Delta, "track_tol": track_tol,
            "window": window,
            "horizon": horizon, "points": points}
+    found = largest_scale(tracks, s_hi=s_hi, rel_tol=rel_tol, max_iter=max_iter, track_tol=track_tol)
+    s = found["scale"]
+    out.update(scale=s, T=None if s is None else [s * t for t in Tb], reason=found["reason"],
+               **({"bracket": found["bracket"]} if "bracket" in found else {}))
+    return out
+
+
+def largest_scale(tracks, *, s_hi: float = 16.0, rel_tol: float = 0.02, max_iter: int = 12,
+                  track_tol: float = 1.0) -> dict:
+    """The bisection of :func:`empirical_masp` on its own: the largest ``s`` in ``[1, s_hi]`` with ``tracks(s)``.
+
+    ``tracks(s) -> bool`` is called at ``s = 1``, then ``s_hi``, then at geometric midpoints until the
+    bracket is within ``rel_tol``. Returns ``{"scale", "reason"}`` (and ``"bracket"`` after a bisection);
+    ``scale`` is ``None`` when the loop does not track even at ``s = 1``. Used by ``nqcs sweep``'s
+    ``masp`` studies too, so that both apply one criterion.
+    """
     if not tracks(1.0):
-        out.update(scale=None, T=None, reason=f"the loop does not track (max |eta| > {track_tol}) even at T_base")
-        return out
+        return {"scale": None, "reason": f"the loop does not track (max |eta| > {track_tol}) even at T_base"}
     if tracks(s_hi):
-        out.update(scale=s_hi, T=[s_hi * t for t in Tb], reason=f"still tracks at {s_hi} x T_base (search limit)")
-        return out
+        return {"scale": s_hi, "reason": f"still tracks at {s_hi} x T_base (search limit)"}
     lo, hi = 1.0, s_hi
     for _ in range(max_iter):
         if hi / lo - 1.0 <= rel_tol:
@@ -108,5 +122,4 @@ def empirical_masp(protocol: str, T_base, Delta, *, track_tol: float = 1.0, hori
             lo = mid
         else:
             hi = mid
-    out.update(scale=lo, T=[lo * t for t in Tb], reason=None, bracket=[lo, hi])
-    return out
+    return {"scale": lo, "reason": None, "bracket": [lo, hi]}

@@ -1,0 +1,45 @@
+"""Studies: many runs of one scenario, described in a TOML file, stored in SQLite, resumable.
+
+* :mod:`.spec`: the study file (a base scenario, grid / zip / random axes, replicates, ``kind``).
+* :mod:`.plan`: the axes expanded into runs, every point validated, a seed and a content key per run.
+* :mod:`.runner`: what a worker does with a chunk of runs (a pure function of the chunk).
+* :mod:`.masp`: ``kind = "masp"``: the empirical largest ``T_i`` per point; Theorem 1's certified curve.
+* :mod:`.executors`: where chunks run (``local`` processes, ``dask``).
+* :mod:`.store`: the SQLite store (WAL, one row per run keyed by its content hash).
+* :mod:`.report`: ``study.html``.
+
+Front doors: :func:`sweep` (``nqcs sweep``) and :func:`load_study`; see docs/studies.md.
+"""
+from .executors import DaskExecutor, Executor, ExecutorError, LocalExecutor
+from .spec import LoadedStudy, Study, StudyError, load_study_file, parse_study
+from .store import StoreError
+from .sweep import SweepSummary, load_study, plan_study, sweep
+
+__all__ = ["sweep", "load_study", "plan_study", "SweepSummary", "Study", "LoadedStudy", "StudyError", "StoreError",
+           "load_study_file", "parse_study", "Executor", "LocalExecutor", "DaskExecutor", "ExecutorError",
+           "export_parquet", "write_study_report"]
+
+
+def export_parquet(store, out):
+    """Write every stored run of ``store`` to a parquet file (needs pyarrow: the ``[dask]`` extra); returns the path."""
+    from pathlib import Path
+
+    from ..fileio import atomic_write
+
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError as err:
+        raise ImportError(f"export to parquet needs pyarrow: pip install 'nqcs[dask]' ({err})") from None
+    df = load_study(store)
+    df.attrs = {}                       # parquet keeps columns; the roles are in the store
+    out = Path(out)
+    with atomic_write(out) as f:
+        df.to_parquet(f, index=False)
+    return out
+
+
+def write_study_report(store, out=None):
+    """``study.html`` of a store (beside it by default); see :mod:`nqcs.studies.report`."""
+    from .report import write_study_report as _w
+
+    return _w(store, out)

@@ -1,0 +1,244 @@
+"""Where the chunks of a study run: local processes, or a Dask cluster. One tiny interface.
+
+An :class:`Executor` is a context manager with one method, ``results(fn, items, split)``:
+it runs ``fn(item)`` for every item, wherever it likes, and yields ``(index, result)`` as
+each finishes, or ``(index, exception)`` for an item it gave up on. It never changes what
+``fn`` computes, so every executor gives the same rows (the runs carry their own seeds).
+
+A worker process that dies (killed, out of memory) loses only the items it was running:
+they are run again, first whole, then ``split(item)`` into single runs, so that one run
+that kills its worker every time is given up alone (:data:`ATTEMPTS` tries).
+
+To add an executor: subclass :class:`Executor`, set ``name``, implement ``results`` (and
+``__enter__``/``__exit__`` if it holds resources), and add it to :data:`EXECUTORS`.
+"""
+from __future__ import annotations
+
+import os
+from abc import ABC, abstractmethod
+
+__all__ = ["Executor", "LocalExecutor", "DaskExecutor", "EXECUTORS", "get_executor", "ExecutorError", "ATTEMPTS"]
+
+#: How many times an item is tried on workers that die before it is given up.
+ATTEMPTS = 3
+
+
+class ExecutorError(ValueError):
+    """An executor that cannot start (a scheduler that does not answer, dask not installed)."""
+
+
+class WorkerLost(RuntimeError):
+    """The worker process running an item died every time it was tried."""
+
+
+class Executor(ABC):
+    """Runs items (chunks of runs) and yields their results as they complete."""
+
+    name = "executor"
+    workers = 1
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    @abstractmethod
+    def results(self, fn, items, split=None):
+        """Yield ``(index, fn(items[index]))`` as they finish (any order); ``(index, exception)`` when given up.
+
+        ``split(item) -> list of items`` (optional) breaks an item into smaller ones after its worker died;
+        their results are yielded under the same index, one after the other.
+        """
+
+    def describe(self) -> str:
+        return f"{self.name} ({self.workers} worker{'s' * (self.workers != 1)})"
+
+
+class _Retrier:
+    """Bookkeeping shared by the executors: attempts per item, splitting after a lost worker."""
+
+    def __init__(self, items, split):
+        self.pending = {i: (i, it, 0) for i, it in enumerate(items)}   # id -> (index, item, attempts)
+        self.split = split
+        self._next = len(items)
+
+    def lost(self, ident, err):
+        """An item whose worker died: the items to submit again, or the (index, error) to give up with."""
+        index, item, n = self.pending.pop(ident)
+        n += 1
+        if n >= ATTEMPTS:
+            lost = WorkerLost(f"the worker process running it died {n} times ({err}); e.g. killed by the operating "
+                              "system for lack of memory")
+            lost.item = item
+            return [], (index, lost)
+        parts = self.split(item) if (self.split is not None and n >= 1) else [item]
+        if len(parts) <= 1:
+            parts = [item]
+        again = []
+        for p in parts:
+            self.pending[self._next] = (index, p, n)
+            again.append(self._next)
+            self._next += 1
+        return again, None
+
+
+class LocalExecutor(Executor):
+    """Processes on this machine (``workers``, default all cores); ``workers = 1`` runs in this process."""
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None):
+        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+            raise ValueError(f"workers={workers!r} must be a whole number >= 1")
+        self.workers = workers or os.cpu_count() or 1
+
+    def results(self, fn, items, split=None):
+        if self.workers == 1:
+            for i, it in enumerate(items):
+                yield i, fn(it)
+            return
+        import multiprocessing as mp
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        book = _Retrier(items, split)
+        # fork: the workers start with the models the parent compiled (and need no import of their own)
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+        while book.pending:
+            ex = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+            try:
+                futs = {ex.submit(fn, it): ident for ident, (_, it, _) in list(book.pending.items())}
+                broken = None
+                while futs:
+                    done, _ = wait(futs, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        ident = futs.pop(f)
+                        try:
+                            res = f.result()
+                        except BrokenProcessPool as err:
+                            broken = err
+                            again, give_up = book.lost(ident, "its process ended abruptly")
+                            if give_up:
+                                yield give_up
+                            continue
+                        index = book.pending.pop(ident)[0]
+                        yield index, res
+                    if broken is not None:
+                        # every unfinished item of a broken pool is lost with it: count an attempt for each
+                        for f, ident in list(futs.items()):
+                            if f.done() and not f.exception():
+                                yield book.pending.pop(ident)[0], f.result()
+                            else:
+                                again, give_up = book.lost(ident, "a worker of its pool ended abruptly")
+                                if give_up:
+                                    yield give_up
+                        futs.clear()
+            finally:
+                ex.shutdown(wait=True, cancel_futures=True)
+
+
+class DaskExecutor(Executor):
+    """``dask.distributed``: a ``LocalCluster`` of ``workers`` processes, or the cluster at ``scheduler``.
+
+    Each worker is one process with one thread; nqcs must be importable there. A worker that dies
+    is replaced by its nanny and Dask runs its tasks again; an item lost :data:`ATTEMPTS` times is
+    split and tried again, then given up.
+    """
+
+    name = "dask"
+
+    def __init__(self, workers: int | None = None, scheduler: str | None = None, *, connect_timeout: float = 10.0):
+        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+            raise ValueError(f"workers={workers!r} must be a whole number >= 1")
+        if scheduler is not None and workers is not None:
+            raise ValueError("give workers (a LocalCluster) or scheduler (an existing cluster), not both")
+        self.scheduler = scheduler
+        self.workers = workers or (None if scheduler else os.cpu_count() or 1)
+        self.connect_timeout = connect_timeout
+        self.client = None
+        self.cluster = None
+
+    def __enter__(self):
+        try:
+            import logging
+
+            from distributed import Client, LocalCluster
+        except ImportError as err:
+            raise ExecutorError(f"the dask executor needs dask.distributed: pip install 'nqcs[dask]' ({err})") from None
+        try:
+            if self.scheduler is None:
+                self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                            dashboard_address=None, silence_logs=logging.ERROR)
+                self.client = Client(self.cluster)
+            else:
+                self.client = Client(self.scheduler, timeout=self.connect_timeout)
+                self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+        except (OSError, TimeoutError) as err:
+            self.__exit__(None, None, None)
+            raise ExecutorError(f"--scheduler {self.scheduler}: cannot connect to a Dask scheduler there "
+                                f"({type(err).__name__}: {err})") from None
+        return self
+
+    def __exit__(self, *exc):
+        for obj in (self.client, self.cluster):
+            if obj is not None:
+                try:
+                    obj.close()
+                except Exception:  # noqa: BLE001 - closing a cluster that is already gone
+                    pass
+        self.client = self.cluster = None
+        return False
+
+    def describe(self) -> str:
+        where = self.scheduler or "LocalCluster"
+        return f"dask ({where}, {self.workers} worker{'s' * (self.workers != 1)})"
+
+    def results(self, fn, items, split=None):
+        from distributed import as_completed
+        from distributed.scheduler import KilledWorker
+
+        book = _Retrier(items, split)
+        client = self.client
+
+        def submit(ident):
+            _, it, _ = book.pending[ident]
+            f = client.submit(fn, it, pure=False)
+            futs[f.key] = ident
+            return f
+
+        futs = {}
+        ac = as_completed([submit(i) for i in list(book.pending)])
+        for f in ac:
+            ident = futs.pop(f.key)
+            if f.status == "finished":
+                res = f.result()
+                yield book.pending.pop(ident)[0], res
+                continue
+            err = f.exception()
+            if isinstance(err, KilledWorker) or f.status == "lost":
+                again, give_up = book.lost(ident, f"{type(err).__name__}: {err}")
+                if give_up:
+                    yield give_up
+                for a in again:
+                    ac.add(submit(a))
+            else:                                   # fn itself raised (it should not: runs catch their errors)
+                yield book.pending.pop(ident)[0], err
+
+
+EXECUTORS = {"local": LocalExecutor, "dask": DaskExecutor}
+
+
+def get_executor(executor, workers=None, scheduler=None) -> Executor:
+    """An executor by name (``"local"``, ``"dask"``) or the instance given."""
+    if isinstance(executor, Executor):
+        if workers is not None or scheduler is not None:
+            raise ValueError("workers and scheduler belong to the executor instance given; do not pass them too")
+        return executor
+    if executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r}; valid: {list(EXECUTORS)}")
+    if executor == "local":
+        if scheduler is not None:
+            raise ValueError("scheduler is for the dask executor (executor='dask')")
+        return LocalExecutor(workers)
+    return DaskExecutor(workers, scheduler)

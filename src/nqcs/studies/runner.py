@@ -1,0 +1,144 @@
+"""What a worker does with a chunk of runs: pure functions of the chunk (picklable), one row per run.
+
+A chunk is ``{"context": ..., "points": {index: (doc, model_key)}, "runs": [run, ...]}`` (see
+:func:`make_chunks`). A worker process validates and compiles each model once
+(:data:`_MODELS`, keyed by the point's model key) and runs the compiled engine keeping only
+the event log and the end points (:func:`nqcs.simulate.simulate_prepared`, as
+:func:`nqcs.simulate_batch` does). Whatever a run raises becomes its row's ``status =
+"error"`` and ``message``: a failing run never stops the chunk.
+"""
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+__all__ = ["run_chunk", "make_chunks", "metrics", "BASE_COLUMNS"]
+
+#: The columns every row has (besides its parameters and per-network metrics).
+BASE_COLUMNS = ("key", "run", "point", "replicate", "seed", "status", "message", "warnings", "engine",
+                "nqcs_version", "model_hash", "wall_s", "final_tracking_error", "max_tracking_error")
+
+#: Compiled models of this worker process: model key -> (scenario, system, model, memo, model hash).
+_MODELS: dict = {}
+_MAX_MODELS = 64
+
+
+def make_chunks(plan, runs, chunk_size: int):
+    """The runs in chunks of ``chunk_size``, each with the point documents it needs (and only those)."""
+    ctx = plan.context()
+    out = []
+    for i in range(0, len(runs), chunk_size):
+        part = runs[i:i + chunk_size]
+        pts = {r.point: plan.points[r.point] for r in part}
+        out.append({"context": ctx,
+                    "points": {k: (p.doc, p.model_key) for k, p in pts.items()},
+                    "runs": [_run_tuple(r) for r in part]})
+    return out
+
+
+def _run_tuple(r):
+    return {"key": r.key, "run": r.index, "point": r.point, "replicate": r.replicate, "seed": r.seed,
+            "overrides": r.overrides, "params": r.params, "model_key": r.model_key}
+
+
+def run_chunk(chunk) -> list[dict]:
+    """Every run of a chunk, in order; one row (a dict of column -> value) per run."""
+    ctx = chunk["context"]
+    return [run_one(ctx, chunk["points"][r["point"]][0], r) for r in chunk["runs"]]
+
+
+def run_one(ctx, point_doc, r) -> dict:
+    from ..studies.spec import assign
+
+    t0 = time.perf_counter()
+    seed = {"entropy": r["seed"][0], "spawn_key": list(r["seed"][1])}
+    row = {"key": r["key"], "run": r["run"], "point": r["point"], "replicate": r["replicate"],
+           "seed": json.dumps(seed, separators=(",", ":")), "nqcs_version": ctx["version"]}
+    row.update({k: _plain(v) for k, v in r["params"].items()})
+    try:
+        doc = point_doc
+        for path, v in r["overrides"]:
+            doc = assign(doc, tuple(path), v)
+        ss = np.random.SeedSequence(seed["entropy"], spawn_key=tuple(seed["spawn_key"]))
+        if ctx["kind"] == "masp":
+            from .masp import bisect_point
+
+            row.update(bisect_point(ctx, doc, ss))
+        else:
+            row.update(_simulate(ctx, doc, r["model_key"], ss))
+    except Exception as err:  # noqa: BLE001 - one failing run is a row, never the end of the study
+        row.update(status="error", message=f"{type(err).__name__}: {err}"[:2000])
+    row.setdefault("message", "")
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def _plain(v):
+    return v if isinstance(v, (int, float, str, type(None))) else json.dumps(v)
+
+
+def prepared(ctx, doc, model_key):
+    """The validated scenario, system, compiled model, memo and model hash of ``doc`` (once per worker)."""
+    from ..batch import _model_hash
+    from ..compile import compile_model
+    from ..scenario import parse_scenario_doc
+
+    hit = _MODELS.get(model_key)
+    if hit is not None:
+        return hit
+    sc, system = parse_scenario_doc(doc, "scenario", base_dir=ctx["base_dir"])
+    model = compile_model(system)
+    if len(_MODELS) >= _MAX_MODELS:                  # a long grid: keep the memory of a worker bounded
+        _MODELS.pop(next(iter(_MODELS)))
+    _MODELS[model_key] = (sc, system, model, {}, _model_hash(system))
+    return _MODELS[model_key]
+
+
+def _simulate(ctx, doc, model_key, ss) -> dict:
+    from ..simulate import _build_result, simulate_prepared
+
+    sc, system, model, memo, mhash = prepared(ctx, doc, model_key)
+    ini, sim = doc.get("initial", {}), sc.simulation
+    raw, used = simulate_prepared(system, model, memo, sim.horizon, xp0=ini.get("xp0"), xr0=ini.get("xr0"),
+                                  xc0=ini.get("xc0"), seed=ss, max_step=sim.max_step, max_norm=sim.max_norm,
+                                  engine=sim.engine)
+    res = _build_result(model, raw, {"t_final": float(sim.horizon)})
+    out = {"status": res.status, "message": res.message, "engine": used, "model_hash": mhash,
+           "warnings": ",".join(w["code"] for w in res.warnings)}
+    out.update(metrics(res))
+    return out
+
+
+def metrics(res) -> dict:
+    """The stored numbers of one result: tracking errors, and per network and per node the counts.
+
+    ``samples[<net>]``, ``transmissions[<net>]``, ``saturations[<net>]``, ``mu_underflow_t[<net>]`` (the
+    first time a zoom parameter underflowed to 0, or None), ``max_inter_transmission[<net>]`` (the largest
+    time between two consecutive transmissions; None with fewer than two), and per node
+    ``samples[<net>.<node>]`` (chosen by the protocol), ``transmissions[<net>.<node>]``,
+    ``saturations[<net>.<node>]``; ``samples`` and ``transmissions`` summed over the networks.
+    """
+    eta = res.tracking_error_norm()
+    mte = res.meta.get("max_tracking_error")
+    out = {"final_tracking_error": float(eta[-1]) if eta.size else None,
+           "max_tracking_error": None if mte is None else float(mte)}
+    S, Tx = res.samples, res.transmissions
+    out["samples"] = int(S.sum())
+    out["transmissions"] = int(Tx.sum())
+    for i, name in enumerate(res.network_names):
+        out[f"samples[{name}]"] = int(S[i])
+        out[f"transmissions[{name}]"] = int(Tx[i])
+        sat = res.saturations(i)
+        out[f"saturations[{name}]"] = int(sat.sum())
+        u = res.meta["mu_underflow"][i]
+        out[f"mu_underflow_t[{name}]"] = None if u is None else float(u)
+        tt = res.transmission_times(i)
+        out[f"max_inter_transmission[{name}]"] = float(np.max(np.diff(tt))) if tt.size >= 2 else None
+        ns, nt = res.node_samples(i), res.node_transmissions(i)
+        for k, node in enumerate(res.node_names[i]):
+            out[f"samples[{name}.{node}]"] = int(ns[k])
+            out[f"transmissions[{name}.{node}]"] = int(nt[k])
+            out[f"saturations[{name}.{node}]"] = int(sat[k])
+    return out
