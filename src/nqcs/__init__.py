@@ -12,6 +12,8 @@ Components
 Simulation
     :func:`simulate` -> :class:`SimulationResult`; :func:`load`; run diagnostics
     :func:`diagnose` (``result.warnings``)
+Studies (many runs, stored in SQLite, resumable)
+    :func:`sweep` (``nqcs sweep``), :func:`load_study`; :mod:`nqcs.studies`
 Design (Theorem 1)
     :mod:`nqcs.design`
 Examples
@@ -25,6 +27,7 @@ from .results import SimulationResult, load
 from .batch import simulate_batch
 from .diagnostics import diagnose
 from .simulate import FallbackWarning, simulate
+from .studies import load_study, sweep
 from .systems import LinearMap, System
 from .timing import Constant, Trace, TimingLaw, Uniform
 from .triggers import NormW, PaperETM, TimeTriggered, TrackingErrorPhi, Trigger, WeightedW, omega_interval
@@ -37,6 +40,6 @@ __all__ = [
     "Quantizer", "UniformQuantizer", "Zoom",
     "Trigger", "TimeTriggered", "PaperETM", "NormW", "WeightedW", "omega_interval", "TrackingErrorPhi",
     "TimingLaw", "Constant", "Uniform", "Trace",
-    "simulate", "simulate_batch", "FallbackWarning", "SimulationResult", "load", "diagnose",
+    "simulate", "simulate_batch", "FallbackWarning", "SimulationResult", "load", "diagnose", "sweep", "load_study",
     "Status", "CompileNotice", "STATUS_SUCCESS", "STATUS_DIVERGED", "__version__",
 ]

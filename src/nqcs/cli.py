@@ -534,21 +534,58 @@ def _print_warnings(console, runs):
 
 
 @app.command()
-def report(run_dir: Path = typer.Argument(..., help="A folder written by 'nqcs run'.")):
-    """(Re)build the self-contained report.html of a run folder.
+def report(run_dir: Path = typer.Argument(..., help="A folder written by 'nqcs run', or a study store "
+                                           "(runs.sqlite) written by 'nqcs sweep'.")):
+    """(Re)build the self-contained report.html of a run folder, or study.html of a study store.
 
-    Example: nqcs report out/fig1
+    Examples: nqcs report out/fig1 ; nqcs report runs.sqlite (writes study.html beside it)
     """
     from .report import write_report
 
     from .report import RunFolderError
 
     console = _console()
+    if run_dir.is_file():                         # a study store: nqcs.studies.report
+        from .studies.cli import report_store
+
+        raise typer.Exit(report_store(run_dir, console))
     try:
         console.print(f"wrote {write_report(run_dir)}")
     except RunFolderError as err:
         console.print(Text(str(err), style="red"))
         raise typer.Exit(2)
+
+
+@app.command(context_settings={"help_option_names": ["--help", "-h"]})
+def sweep(
+    args: list[str] = typer.Argument(..., metavar="STUDY.toml | export STORE",
+                                     help="A study file; or 'export' and a store (with --parquet)."),
+    store: Path = typer.Option(None, "--store", help="The SQLite store of the runs (created if missing; a study "
+                               "run again skips every run stored there)."),
+    executor: str = typer.Option("local", "--executor", help="'local' (processes on this machine) or 'dask' "
+                                 "(a LocalCluster of --workers, or the cluster at --scheduler)."),
+    workers: int = typer.Option(None, "--workers", help="Worker processes (default: all cores)."),
+    scheduler: str = typer.Option(None, "--scheduler", help="With --executor dask: the address of a running "
+                                  "scheduler, e.g. tcp://host:8786."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar; only the summary line."),
+    parquet: Path = typer.Option(None, "--parquet", help="With 'export': the parquet file to write."),
+):
+    """Run a study (a grid, random axes, replicates; docs/studies.md) into a resumable SQLite store.
+
+    Examples: nqcs sweep examples/study_rr_T_delta.toml --store runs.sqlite ;
+    nqcs sweep study.toml --store runs.sqlite --executor dask --scheduler tcp://host:8786 ;
+    nqcs sweep export runs.sqlite --parquet runs.parquet
+
+    Exit codes: 0 every planned run is stored (failed runs are rows with their status); 2 invalid
+    study, store or options (nothing run, nothing written); 1 the sweep stopped on an error;
+    130 interrupted (what finished is stored: run the same command again to resume).
+    """
+    from .studies.cli import export_command, sweep_command
+
+    console = _console()
+    if args and args[0] == "export":
+        raise typer.Exit(export_command(args[1:], parquet, store, console))
+    raise typer.Exit(sweep_command(args, store, executor, workers, scheduler, quiet, parquet, console))
 
 
 @app.command()

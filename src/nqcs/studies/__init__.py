@@ -10,10 +10,20 @@
 
 Front doors: :func:`sweep` (``nqcs sweep``) and :func:`load_study`; see docs/studies.md.
 """
-from .executors import DaskExecutor, Executor, ExecutorError, LocalExecutor
-from .spec import LoadedStudy, Study, StudyError, load_study_file, parse_study
-from .store import StoreError
 from .sweep import SweepSummary, load_study, plan_study, sweep
+
+# the rest on first use: `import nqcs` stays quick (pydantic, sqlite and dask load when a study does)
+_LAZY = {"DaskExecutor": "executors", "Executor": "executors", "ExecutorError": "executors",
+         "LocalExecutor": "executors", "LoadedStudy": "spec", "Study": "spec", "StudyError": "spec",
+         "load_study_file": "spec", "parse_study": "spec", "StoreError": "store"}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = ["sweep", "load_study", "plan_study", "SweepSummary", "Study", "LoadedStudy", "StudyError", "StoreError",
            "load_study_file", "parse_study", "Executor", "LocalExecutor", "DaskExecutor", "ExecutorError",

@@ -1,0 +1,246 @@
+"""``study.html``: one self-contained page of a study store (``nqcs report runs.sqlite``).
+
+Figures embedded as PNG data (no network access, no scripts), in the style of a run's
+``report.html`` (:mod:`nqcs.report`): the statuses and warnings of every run; for each axis
+the transmissions per network and the tracking errors against it (mean over the other axes
+and the replicates, the band from the smallest to the largest); a heat map for each pair of
+axes; for a study without axes (Monte Carlo) histograms of the spread; for a ``masp`` study
+the empirical MASP-MAD curve beside Theorem 1's certified one on the same axes; the runs
+that failed with their messages; the study file itself.
+"""
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_study_report", "figures"]
+
+_MAX_PAIRS = 3
+
+
+def _numeric(s):
+    import pandas as pd
+
+    return pd.api.types.is_numeric_dtype(s) and not pd.api.types.is_bool_dtype(s)
+
+
+def _axes(df, studies):
+    """The axis columns of the store's latest study file that the rows have (grid and zip, then random)."""
+    if not studies:
+        return [], []
+    ax = json.loads(studies[-1]["axes"])
+    grid = [c for c in ax.get("grid", []) + [p for z in ax.get("zip", []) for p in z] if c in df.columns]
+    rnd = [c for c in df.columns if any(c == p or c.startswith(p + "[") for p in ax.get("random", []))]
+    return grid, rnd
+
+
+def _networks(df):
+    return [c[len("transmissions["):-1] for c in df.columns
+            if c.startswith("transmissions[") and "." not in c[len("transmissions["):-1]]
+
+
+def _x(df, col):
+    """Positions and tick labels of an axis (numbers as they are; anything else in order of appearance)."""
+    if _numeric(df[col]):
+        return df[col].astype(float), None
+    cats = list(dict.fromkeys(df[col].astype(str)))
+    return df[col].astype(str).map({c: k for k, c in enumerate(cats)}).astype(float), cats
+
+
+def _band(ax, df, xcol, ycol, label):
+    x, cats = _x(df, xcol)
+    d = df.assign(_x=x, _y=df[ycol].astype(float)).dropna(subset=["_y"])
+    if d.empty:
+        return False
+    g = d.groupby("_x")["_y"]
+    m, lo, hi = g.mean(), g.min(), g.max()
+    line, = ax.plot(m.index, m.values, "-o", ms=3, label=label)
+    if (hi > lo).any():
+        ax.fill_between(m.index, lo.values, hi.values, alpha=0.2, color=line.get_color())
+    if cats:
+        ax.set_xticks(range(len(cats)), cats, rotation=20, fontsize=7)
+    return True
+
+
+def figures(df, studies) -> list[tuple[str, str, str]]:
+    """``(title, alt, base64 png)`` for every figure of the report."""
+    from ..plotting import _plt
+    from ..report import _png
+
+    plt = _plt()
+    out = []
+    ok = df[df["status"] == "success"]
+    nets = _networks(df)
+    kind = studies[-1]["kind"] if studies else "runs"
+    grid, rnd = _axes(df, studies)
+    if kind == "masp":
+        out.append(_masp_figure(plt, _png, df, studies))
+    elif ok.empty:
+        return out
+    else:
+        for col in grid:
+            fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6))
+            for n in nets:
+                _band(a1, ok, col, f"transmissions[{n}]", n)
+            a1.set_ylabel("transmissions per network")
+            for c, lab in (("max_tracking_error", "max |eta|"), ("final_tracking_error", "final |eta|")):
+                _band(a2, ok, col, c, lab)
+            a2.set_ylabel("tracking error")
+            if _numeric(ok[col]) and (ok["max_tracking_error"].astype(float) > 0).all():
+                a2.set_yscale("log")
+            for a in (a1, a2):
+                a.set_xlabel(col)
+                a.grid(True, alpha=0.3)
+                a.legend(fontsize=7)
+            fig.tight_layout()
+            title = f"Transmissions and tracking error against {col}"
+            out.append((title, title, _png(fig)))
+        pairs = [(a, b) for i, a in enumerate(grid) for b in grid[i + 1:]][:_MAX_PAIRS]
+        for a, b in pairs:
+            fig, axs = plt.subplots(1, 2, figsize=(10, 3.8))
+            for axh, (c, lab) in zip(axs, (("transmissions", "mean transmissions (all networks)"),
+                                           ("max_tracking_error", "mean max |eta|"))):
+                piv = ok.pivot_table(index=b, columns=a, values=c, aggfunc="mean")
+                im = axh.imshow(piv.values.astype(float), origin="lower", aspect="auto", cmap="viridis")
+                axh.set_xticks(range(piv.shape[1]), [f"{v:.4g}" if isinstance(v, float) else str(v)
+                                                     for v in piv.columns], rotation=30, fontsize=7)
+                axh.set_yticks(range(piv.shape[0]), [f"{v:.4g}" if isinstance(v, float) else str(v)
+                                                     for v in piv.index], fontsize=7)
+                axh.set_xlabel(a)
+                axh.set_ylabel(b)
+                axh.set_title(lab, fontsize=9)
+                fig.colorbar(im, ax=axh)
+            fig.tight_layout()
+            title = f"Heat maps over {a} and {b}"
+            out.append((title, title, _png(fig)))
+        if not grid:
+            fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.4))
+            for n in nets:
+                a1.hist(ok[f"transmissions[{n}]"].astype(float), bins=30, alpha=0.6, label=n)
+            a1.set_xlabel("transmissions")
+            a1.set_ylabel("runs")
+            a1.legend(fontsize=7)
+            a2.hist(ok["max_tracking_error"].astype(float), bins=30, alpha=0.8)
+            a2.set_xlabel("max |eta|")
+            a2.set_ylabel("runs")
+            fig.tight_layout()
+            title = f"Spread over {len(ok)} runs"
+            out.append((title, title, _png(fig)))
+        for col in [c for c in rnd if _numeric(ok[c])][:4]:
+            fig, ax = plt.subplots(figsize=(6, 3.2))
+            ax.plot(ok[col].astype(float), ok["max_tracking_error"].astype(float), ".", ms=3)
+            ax.set_xlabel(col)
+            ax.set_ylabel("max |eta|")
+            ax.grid(True, alpha=0.3)
+            fig.tight_layout()
+            title = f"Max tracking error against the random {col}"
+            out.append((title, title, _png(fig)))
+    return out
+
+
+def _masp_figure(plt, png, df, studies):
+    from .masp import certified_curves
+
+    base = json.loads(studies[-1]["base"])
+    cert = certified_curves(base)
+    fig, ax = plt.subplots(figsize=(7.5, 4.4))
+    drawn = False
+    for c in df.columns:
+        if not c.startswith("masp_T["):
+            continue
+        n = c[len("masp_T["):-1]
+        d = df[["masp_Delta[" + n + "]", c]].astype(float).dropna().groupby("masp_Delta[" + n + "]")[c]
+        m = d.mean()
+        if m.empty:
+            continue
+        line, = ax.plot(m.index, m.values, "-o", ms=4, label=f"{n}: empirical (bisection, still tracks)")
+        drawn = True
+        if n in cert["curves"]:
+            cv = cert["curves"][n]
+            ax.plot(cv["Delta"], cv["T"], "--", color=line.get_color(), label=f"{n}: certified (Theorem 1)")
+    if not drawn:
+        ax.text(0.5, 0.5, "no network tracked at its base T_i", ha="center", transform=ax.transAxes)
+    ax.set_xlabel("MAD Delta_i")
+    ax.set_ylabel("largest T_i (MASP)")
+    ax.set_yscale("log")
+    ax.grid(True, which="both", alpha=0.3)
+    if drawn:
+        ax.legend(fontsize=7)
+    if cert["reason"]:
+        ax.set_title("certified: " + (cert["reason"][:90] + "..." if len(cert["reason"]) > 90 else cert["reason"]),
+                     fontsize=7)
+    fig.tight_layout()
+    title = "Empirical MASP-MAD curve beside the certified one"
+    return title, title, png(fig)
+
+
+def write_study_report(store, out=None) -> Path:
+    """Write ``study.html`` for a study store (beside it unless ``out`` is given); returns the path."""
+    from ..fileio import write_text
+    from ..report import _CSS
+    from .sweep import load_study
+
+    store = Path(store)
+    df = load_study(store)
+    studies = df.attrs.get("studies", [])
+    name = df.attrs.get("study") or store.stem
+    e = html.escape
+    last = studies[-1] if studies else {}
+    planned = last.get("planned")
+    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>nqcs study: {e(str(name))}</title>"
+             f"<style>{_CSS}</style></head><body>", f"<h1>nqcs study: {e(str(name))}</h1>",
+             f"<p>store <code>{e(str(store))}</code>: {len(df)} run(s) stored"
+             + (f" of {planned} planned by the latest study file" if planned is not None else "")
+             + f"; kind {e(str(last.get('kind', '?')))}; nqcs {e(str(last.get('nqcs_version', '?')))}.</p>"]
+    if planned is not None and len(df) < planned:
+        parts.append(f"<div class='warn'><h3>incomplete study</h3><p>{planned - len(df)} planned run(s) are not "
+                     "stored yet: run <code>nqcs sweep</code> again to resume.</p></div>")
+    counts = df["status"].value_counts() if len(df) else {}
+    parts.append("<h2>Runs</h2><table><tr><th>status</th><th>runs</th></tr>"
+                 + "".join(f"<tr><td>{e(str(k))}</td><td>{int(v)}</td></tr>" for k, v in counts.items()) + "</table>")
+    codes = {}
+    for w in df.get("warnings", []):
+        for c in (w or "").split(","):
+            if c:
+                codes[c] = codes.get(c, 0) + 1
+    if codes:
+        parts.append("<div class='warn'><h3>run diagnostics</h3><ul>" + "".join(
+            f"<li><code>{e(c)}</code>: {n} run(s)</li>" for c, n in sorted(codes.items())) + "</ul></div>")
+    if len(df) and "wall_s" in df:
+        w = df["wall_s"].astype(float)
+        parts.append(f"<p>wall time per run: median {w.median():.3g} s, largest {w.max():.3g} s, total "
+                     f"{w.sum():.4g} s.</p>")
+    for title, alt, b64 in figures(df, studies) if len(df) else []:
+        parts.append(f"<h2>{e(title)}</h2><img alt='{e(alt)}' src='data:image/png;base64,{b64}'>")
+    if last.get("kind") == "masp" and len(df):
+        cols = [c for c in df.columns if c.startswith(("masp_Delta[", "masp_T[", "masp_T_base["))]
+        parts.append("<h2>Empirical MASP per point</h2><table><tr><th>point</th>" + "".join(
+            f"<th>{e(c)}</th>" for c in cols + ["masp_scale", "masp_evaluations", "message"]) + "</tr>")
+        for _, r in df.sort_values("point").iterrows():
+            cells = [_fmt(r.get(c)) for c in cols + ["masp_scale", "masp_evaluations"]] + [e(str(r["message"] or ""))]
+            parts.append(f"<tr><td>{int(r['point'])}</td>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+        parts.append("</table>")
+    bad = df[df["status"] != "success"] if len(df) else df
+    if len(bad):
+        parts.append(f"<h2>Runs that did not succeed ({len(bad)})</h2><table><tr><th>point</th><th>replicate</th>"
+                     "<th>status</th><th>message</th></tr>")
+        for _, r in bad.head(50).iterrows():
+            parts.append(f"<tr><td>{int(r['point'])}</td><td>{int(r['replicate'])}</td><td class='bad'>"
+                         f"{e(str(r['status']))}</td><td>{e(str(r['message']))}</td></tr>")
+        parts.append("</table>" + (f"<p>... and {len(bad) - 50} more (load_study lists them all).</p>"
+                                   if len(bad) > 50 else ""))
+    if last:
+        spec = json.loads(last["spec"])
+        text = spec.get("text") or json.dumps(spec.get("study"), indent=2)
+        parts.append(f"<h2>Study file</h2><pre>{e(text)}</pre>")
+    parts.append("</body></html>")
+    return write_text(Path(out) if out is not None else store.parent / "study.html", "\n".join(parts))
+
+
+def _fmt(v):
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "-"
+    return f"{v:.4g}" if isinstance(v, float) else html.escape(str(v))
