@@ -81,7 +81,6 @@ def _plain(v):
 
 def prepared(ctx, doc, model_key):
     """The validated scenario, system, compiled model, memo and model hash of ``doc`` (once per worker)."""
-    from ..batch import _model_hash
     from ..compile import compile_model
     from ..scenario import parse_scenario_doc
 
@@ -92,7 +91,9 @@ def prepared(ctx, doc, model_key):
     model = compile_model(system)
     if len(_MODELS) >= _MAX_MODELS:                  # a long grid: keep the memory of a worker bounded
         _MODELS.pop(next(iter(_MODELS)))
-    _MODELS[model_key] = (sc, system, model, {}, _model_hash(system))
+    # the model's hash: of the resolved scenario's model fields (the plan's model key), equal in every process
+    # (a pickle of the system is not: it differs between a CLI process and another)
+    _MODELS[model_key] = (sc, system, model, {}, model_key[:16])
     return _MODELS[model_key]
 
 
