@@ -34,7 +34,54 @@ GOALS = {  # key: (description, predicate on the results)
     "user_compile_cached": ("user_compile_cached_s <= 1", lambda r: r.get("user_compile_cached_s", float("inf")) <= 1),
     "lmi_batch_reactor": ("lmi_cold_s <= 5 (batch reactor, both protocols, fresh process)",
                           lambda r: r.get("lmi_cold_s", float("inf")) <= 5),
+    "study_10k_local": ("study_10k_local_s <= 60 (nqcs sweep, local executor, store included)",
+                        lambda r: r.get("study_10k_local_s", float("inf")) <= 60),
+    "study_10k_dask": ("study_10k_dask_s <= 1.25 x study_10k_local_s (2-worker LocalCluster)",
+                       lambda r: r.get("study_10k_dask_s", float("inf")) <= 1.25 * r.get("study_10k_local_s", 0)),
+    "resume_overhead": ("resume_overhead_s <= 2 (the finished 10,000-run study run again)",
+                        lambda r: r.get("resume_overhead_s", float("inf")) <= 2),
 }
+
+#: The study of the study_* keys: the paper's RR case, uniform random timing, one seed per run, 23 time units.
+STUDY_10K = """name = "bench-10k"
+base = "{base}"
+replicates = {n}
+[set]
+"networks[*].timing.law" = "uniform"
+"networks[*].timing.interval_min" = 0.005
+"""
+
+
+def study_benchmarks(res, raw, log, quick=False):
+    """study_10k_local_s, study_10k_dask_s, resume_overhead_s: `nqcs sweep` in a fresh process, store included."""
+    n = 10_000 if not quick else 200
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp, "study.toml")
+        f.write_text(STUDY_10K.format(base=ROOT / "examples" / "paper_fig1_rr.toml", n=n))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")]))
+        nqcs_cmd = [sys.executable, "-c", "from nqcs.cli import app; app()"]
+
+        def timed(*args):
+            t0 = time.perf_counter()
+            subprocess.run(nqcs_cmd + ["sweep", str(f), *args, "--quiet"], env=env, check=True, capture_output=True)
+            return time.perf_counter() - t0
+
+        timed("--store", str(Path(tmp, "warm.sqlite")), "--workers", "1")   # kernels into the disk caches
+        suffix = "" if not quick else "_quick"
+        res["study_10k_local_s" + suffix] = timed("--store", str(Path(tmp, "local.sqlite")))
+        log(f"study of {n} runs, nqcs sweep, local executor: {res['study_10k_local_s' + suffix]:.2f} s")
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            log("study_10k_dask_s skipped: install the [dask] extra")
+        else:
+            res["study_10k_dask_s" + suffix] = timed("--store", str(Path(tmp, "dask.sqlite")), "--executor", "dask",
+                                                     "--workers", "2")
+            log(f"study of {n} runs, nqcs sweep, 2-worker LocalCluster: {res['study_10k_dask_s' + suffix]:.2f} s")
+        reps = [timed("--store", str(Path(tmp, "local.sqlite"))) for _ in range(3)]
+        res["resume_overhead_s" + suffix] = statistics.median(reps)
+        raw["resume_overhead_s"] = reps
+        log(f"the finished study run again (everything stored): {res['resume_overhead_s' + suffix]:.2f} s")
 
 USER_MODULE = """
 import math
@@ -86,6 +133,13 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
 """
 
 
+def _safe(goal, res):
+    try:
+        return goal(res)
+    except KeyError:                       # a key this run did not measure
+        return False
+
+
 def median_time(fn, reps, warmup=1):
     for _ in range(warmup):
         fn()
@@ -133,7 +187,21 @@ def main(argv=None):
     ap.add_argument("--out", default=str(ROOT / "out" / "bench"))
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="smaller batches and fewer repetitions (smoke test only)")
+    ap.add_argument("--only", choices=["all", "study"], default="all",
+                    help="'study': only the study_* and resume_overhead_s keys (merged into results.json)")
     args = ap.parse_args(argv)
+    if args.only == "study":
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        f = out / "results.json"
+        res = json.loads(f.read_text()) if f.is_file() else {}
+        raw = res.setdefault("raw_times_s", {})
+        study_benchmarks(res, raw, lambda m: print(m, flush=True), quick=args.quick)
+        res.setdefault("machine", machine())
+        res["goals"] = {k: {"goal": d, "met": bool(_safe(fn, res))} for k, (d, fn) in GOALS.items()}
+        f.write_text(json.dumps(res, indent=2))
+        print(f"wrote {f}")
+        return res
     reps = max(1, args.reps if not args.quick else 1)
     if not args.quick and reps < 5:
         ap.error("--reps must be at least 5 (medians of at least 5 repetitions); use --quick for a smoke test")
@@ -265,6 +333,8 @@ def main(argv=None):
     except ImportError as err:
         log(f"LMI benchmark skipped: {err} (install the [lmi] extra)")
 
+    study_benchmarks(res, raw, log, quick=args.quick)
+
     res["machine"] = machine()
     res["case"] = case
     res["transmissions_check"] = counts
@@ -277,7 +347,7 @@ def main(argv=None):
                      "reference_over_fast": res["reference_s"] / res["fast_s"]}
     if "lmi_warm_s" in res:
         res["ratios"]["lmi_solve_over_hinf_bisection"] = res["lmi_warm_s"] / res["hinf_check_s"]
-    res["goals"] = {k: {"goal": d, "met": bool(f(res))} for k, (d, f) in GOALS.items()}
+    res["goals"] = {k: {"goal": d, "met": bool(_safe(f, res))} for k, (d, f) in GOALS.items()}
     (out / "results.json").write_text(json.dumps(res, indent=2))
 
     rows = [("fast_s (event log only)", res["fast_s"]), ("fast, full trajectory", res["fast_full_store_s"]),
@@ -287,7 +357,8 @@ def main(argv=None):
             ("batch_10000_s", res["batch_10000_s"]), ("cold_compile_s", res["cold_compile_s"]),
             ("cached_start_s", res["cached_start_s"])]
     rows += [(k, res[k]) for k in ("user_compile_cold_s", "user_compile_cached_s", "lmi_warm_s", "lmi_cold_s",
-                                   "hinf_check_s") if k in res]
+                                   "hinf_check_s", "study_10k_local_s", "study_10k_dask_s", "resume_overhead_s")
+             if k in res]
     print()
     print(f"machine: {res['machine']['cores']} cores, {res['machine']['cpu_model']}")
     print(f"{'measure':32s} {'seconds':>12s}")

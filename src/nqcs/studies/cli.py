@@ -89,7 +89,7 @@ def sweep_command(args, store, executor, workers, scheduler, quiet, parquet, con
         return 2
     bar = None if quiet else _Bar(console, plan.study.name, len(plan.runs))
     try:
-        summary = sweep(plan.loaded, store, executor=executor, workers=workers, scheduler=scheduler, progress=bar)
+        summary = sweep(plan, store, executor=executor, workers=workers, scheduler=scheduler, progress=bar)
     except StudyError as err:
         _print_study_errors(console, err)
         return 2

@@ -240,7 +240,7 @@ def make_plan(loaded) -> Plan:
         for params, label, e in bad[:_SHOWN]:
             lines += [f"point ({label}): {x}" for x in e]
         if len(bad) > _SHOWN:
-            lines.append(f"... and {len(bad) - _SHOWN} more invalid points")
+            lines.append(f"(plan): ... and {len(bad) - _SHOWN} more invalid points")
         raise StudyError(src, lines)
     if not points:
         e = skipped[0][2] if skipped else []

@@ -36,10 +36,15 @@ class SweepSummary:
 
 
 def plan_study(study):
-    """The plan of a study (a path, a ``LoadedStudy`` or the dict of a study file): every run, nothing run."""
-    from .plan import make_plan
+    """The plan of a study (a path, a ``LoadedStudy`` or the dict of a study file): every run, nothing run.
+
+    A plan is accepted too (and returned as it is): ``sweep(plan_study(f), ...)`` plans once.
+    """
+    from .plan import Plan, make_plan
     from .spec import LoadedStudy, load_study_file, parse_study
 
+    if isinstance(study, Plan):
+        return study
     if isinstance(study, LoadedStudy):
         loaded = study
     elif isinstance(study, dict):
@@ -63,8 +68,9 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
 
     Parameters
     ----------
-    study : path, dict or LoadedStudy
-        A study file (``examples/study_*.toml``; docs/studies.md), or its tables as a dict.
+    study : path, dict, LoadedStudy or Plan
+        A study file (``examples/study_*.toml``; docs/studies.md), its tables as a dict, or its
+        :func:`plan_study`.
     store : path
         The SQLite store (created if missing). Running the same study again skips every stored
         key: an interrupted sweep resumes where it stopped.
