@@ -37,7 +37,8 @@ def study_bytes(draw):
         action = draw(st.sampled_from(["replace", "replace", "delete", "invent", "axis", "axis"]))
         if action == "axis":
             table = draw(st.sampled_from(["grid", "random", "set"]))
-            doc.setdefault(table, {})[draw(st.sampled_from(AXIS_KEYS))] = copy.deepcopy(draw(AXES))
+            if isinstance(doc.setdefault(table, {}), dict):          # (an earlier step may have replaced it)
+                doc[table][draw(st.sampled_from(AXIS_KEYS))] = copy.deepcopy(draw(AXES))
             continue
         path, _ = draw(st.sampled_from(_paths(doc)))
         if action == "delete" and not isinstance(path[-1], int):

@@ -40,6 +40,8 @@ def test_a_plan_crosses_the_grid_spawns_seeds_per_replicate_and_keys_every_run()
            "seed": {"entropy": 7, "spawn_key": [1, 0]}}
     assert r.key == hashlib.sha256(canonical(doc).encode()).hexdigest()
     assert [x.key for x in plan_study(study()).runs] == [x.key for x in p.runs]       # the same on every call
+    dup = plan_study(study(grid={"networks[0].trigger.rho": [0.1, 0.1, 0.2]}))
+    assert len(dup.runs) == 4 and dup.duplicates == 2                       # identical inputs are one run
     ind = plan_study(study(seeds="independent"))
     assert len({r.seed for r in ind.runs}) == 12
     longer = copy.deepcopy(study())
@@ -81,7 +83,7 @@ def test_study_errors_name_the_field_path_and_the_value():
         study(zip=[{"networks[0].tau0": [0.0, 0.01], "simulation.horizon": [1.0]}]))
     assert "random.\"initial.xp0\".normal.std = -1: must be >= 0" in _errors(
         study(random={"initial.xp0": {"normal": {"mean": 0.0, "std": -1}}}))
-    assert "sets networks[0].trigger.rho, which grid.\"networks[0].trigger.rho\" sets too" in _errors(
+    assert "networks[0].trigger.rho sets networks[0].trigger.rho, which grid.\"networks[0].trigger.rho\" sets" in _errors(
         study(zip=[{"networks[*].trigger.rho": [0.1]}]))
     assert "base = 'nowhere.toml': cannot read the scenario file" in _errors(study(base="nowhere.toml"))
     assert "masp.networks[0] = 'zz': no such network" in _errors(study(kind="masp", masp={"networks": ["zz"]}))

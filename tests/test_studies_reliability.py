@@ -127,3 +127,39 @@ def test_a_dask_worker_killed_mid_study_loses_no_run_and_duplicates_none(tmp_pat
     finally:
         client.close()
         cluster.close()
+
+
+DIES = '''
+import os
+
+import numpy as np
+
+
+def f(t, x, u, p):
+    if p["die"] > 0 and t > 0.2:
+        os._exit(3)                      # the worker process ends abruptly, as if killed
+    return np.array([x[1], -2.0 * x[0] - x[1] + u[0]])
+
+
+def h(t, x, u, p):
+    return np.array([x[0], x[1]])
+'''
+
+
+def test_a_run_that_kills_its_local_worker_is_given_up_alone_and_the_study_completes(tmp_path):
+    import copy
+
+    from studies_helpers import SCENARIO
+
+    (tmp_path / "dies_studies.py").write_text(DIES)
+    base = copy.deepcopy(SCENARIO)
+    base["system"]["plant"] = {"kind": "python", "dynamics": "dies_studies:f", "output": "dies_studies:h",
+                               "n_states": 2, "n_inputs": 1, "n_outputs": 2, "params": {"die": 0.0}}
+    base["simulation"]["engine"] = "reference"
+    doc = study(base=base, replicates=3, grid={"system.plant.params.die": [0.0, 1.0, -1.0, -2.0]})
+    s = sweep(write_study(tmp_path / "s.toml", doc), tmp_path / "s.sqlite", workers=2, chunk_size=4)
+    assert s.complete and s.statuses == {"success": 9, "error": 3}
+    df = load_study(tmp_path / "s.sqlite")
+    bad = df[df["status"] == "error"]
+    assert set(bad["system.plant.params.die"]) == {1.0}
+    assert bad["message"].str.contains("the worker process running it died 3 times").all()

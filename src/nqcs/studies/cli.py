@@ -109,7 +109,9 @@ def sweep_command(args, store, executor, workers, scheduler, quiet, parquet, con
     console.print(Text(f"{summary.study}: {summary.stored} of {summary.planned} planned runs stored in {store} "
                        f"({summary.already_stored} before, {summary.ran} now, {summary.wall_s:.1f} s, "
                        f"{summary.executor}); statuses in the store: {st}"
-                       + (f"; {summary.skipped_points} invalid point(s) skipped" if summary.skipped_points else "")),
+                       + (f"; {summary.skipped_points} invalid point(s) skipped" if summary.skipped_points else "")
+                       + (f"; {summary.duplicates} duplicate run(s) (identical inputs) planned once"
+                          if summary.duplicates else "")),
                   highlight=False)
     if not summary.complete:
         _red(console, f"{summary.planned - summary.stored} planned run(s) are not stored; run again to resume")

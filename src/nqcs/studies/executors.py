@@ -6,8 +6,8 @@ each finishes, or ``(index, exception)`` for an item it gave up on. It never cha
 ``fn`` computes, so every executor gives the same rows (the runs carry their own seeds).
 
 A worker process that dies (killed, out of memory) loses only the items it was running:
-they are run again, first whole, then ``split(item)`` into single runs, so that one run
-that kills its worker every time is given up alone (:data:`ATTEMPTS` tries).
+they are run again, ``split(item)`` into single runs, so that one run that kills its
+worker every time is given up alone (after :data:`ATTEMPTS` tries) and the others are stored.
 
 To add an executor: subclass :class:`Executor`, set ``name``, implement ``results`` (and
 ``__enter__``/``__exit__`` if it holds resources), and add it to :data:`EXECUTORS`.
@@ -99,42 +99,49 @@ class LocalExecutor(Executor):
                 yield i, fn(it)
             return
         import multiprocessing as mp
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from concurrent.futures import ProcessPoolExecutor, as_completed
         from concurrent.futures.process import BrokenProcessPool
 
-        book = _Retrier(items, split)
         # fork: the workers start with the models the parent compiled (and need no import of their own)
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-        while book.pending:
-            ex = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
-            try:
-                futs = {ex.submit(fn, it): ident for ident, (_, it, _) in list(book.pending.items())}
-                broken = None
-                while futs:
-                    done, _ = wait(futs, return_when=FIRST_COMPLETED)
-                    for f in done:
-                        ident = futs.pop(f)
+        lost = []
+        ex = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+        try:
+            futs = {ex.submit(fn, it): (i, it) for i, it in enumerate(items)}
+            for f in as_completed(futs):
+                i, it = futs[f]
+                try:
+                    res = f.result()
+                except BrokenProcessPool:      # a worker died: every unfinished item of the pool is lost with it
+                    lost.append((i, it))
+                    continue
+                yield i, res
+        finally:
+            ex.shutdown(wait=True, cancel_futures=True)
+        # the lost items again, a run at a time in a pool of one worker: a run that kills its worker is found
+        # and given up alone after ATTEMPTS tries; the others are stored as if nothing had happened
+        ex = None
+        try:
+            for i, it in sorted(lost, key=lambda x: x[0]):
+                for part in (split(it) if split is not None else [it]):
+                    for attempt in range(1, ATTEMPTS + 1):
+                        if ex is None:
+                            ex = ProcessPoolExecutor(max_workers=1, mp_context=ctx)
                         try:
-                            res = f.result()
-                        except BrokenProcessPool as err:
-                            broken = err
-                            again, give_up = book.lost(ident, "its process ended abruptly")
-                            if give_up:
-                                yield give_up
+                            res = ex.submit(fn, part).result()
+                        except BrokenProcessPool:
+                            ex.shutdown(wait=True)
+                            ex = None
                             continue
-                        index = book.pending.pop(ident)[0]
-                        yield index, res
-                    if broken is not None:
-                        # every unfinished item of a broken pool is lost with it: count an attempt for each
-                        for f, ident in list(futs.items()):
-                            if f.done() and not f.exception():
-                                yield book.pending.pop(ident)[0], f.result()
-                            else:
-                                again, give_up = book.lost(ident, "a worker of its pool ended abruptly")
-                                if give_up:
-                                    yield give_up
-                        futs.clear()
-            finally:
+                        yield i, res
+                        break
+                    else:
+                        err = WorkerLost(f"the worker process running it died {ATTEMPTS} times (it ended abruptly: "
+                                         "killed, e.g. by the operating system for lack of memory, or exited)")
+                        err.item = part
+                        yield i, err
+        finally:
+            if ex is not None:
                 ex.shutdown(wait=True, cancel_futures=True)
 
 

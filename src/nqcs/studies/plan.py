@@ -79,6 +79,7 @@ class Plan:
     axes: dict                # {"grid": [...], "zip": [[...]], "random": [...]}: column names
     version: str
     spec_hash: str
+    duplicates: int = 0       # runs of identical inputs (equal keys) planned once
 
     @property
     def study(self):
@@ -172,14 +173,17 @@ def make_plan(loaded) -> Plan:
             continue
         zips.append([(path, axis(f'zip[{g}]."{path}"', path, spec, axis_problems), spec) for path, spec in group.items()])
     rnd = [(path, axis(f'random."{path}"', path, spec, random_problems), spec) for path, spec in sorted(st.random.items())]
-    seen = {}
+    seen = []                     # (concrete path, the axis that sets it): no field set twice, or inside another
     for kind, items in [("grid", grid)] + [(f"zip[{g}]", z) for g, z in enumerate(zips)] + [("random", rnd)]:
         for path, concrete, _ in items:
             for c in concrete:
-                c = format_path(c)
-                if c in seen:
-                    errs.append(f'{kind}."{path}": sets {c}, which {seen[c]} sets too')
-                seen.setdefault(c, f'{kind}."{path}"')
+                for c2, who in seen:
+                    n = min(len(c), len(c2))
+                    if c[:n] == c2[:n] and who != f'{kind}."{path}"':
+                        what = "sets" if len(c) == len(c2) else "lies inside" if len(c) > len(c2) else "contains"
+                        errs.append(f'{kind}."{path}": {format_path(c)} {what} {format_path(c2)}, which {who} sets')
+                        break
+                seen.append((c, f'{kind}."{path}"'))
     if st.kind == "masp":
         names = [lookup(n, ("name",)) for n in (base.get("networks") or [])] if isinstance(base, dict) else []
         for k, n in enumerate(st.masp.networks or []):
@@ -253,7 +257,7 @@ def make_plan(loaded) -> Plan:
     head = f'{{"kind":{canonical(st.kind)},"masp":{canonical(masp)},"nqcs":{canonical(version)},"scenario":'
     rnd_concrete = [(path, concrete, spec) for path, concrete, spec in rnd]
     model_random = any(c[0] != "initial" for _, concrete, _ in rnd_concrete for c in concrete)
-    runs = []
+    runs, keys, duplicates = [], set(), 0
     for pt in points:
         resolved = json.loads(pt.resolved_json) if rnd_concrete else None
         for r in range(st.replicates):
@@ -280,10 +284,14 @@ def make_plan(loaded) -> Plan:
                     mkey = _sha(canonical(_model_part(res_r)))
             seed_json = canonical({"entropy": seed[0], "spawn_key": list(seed[1])})
             key = _sha(head + scen + ',"seed":' + seed_json + "}")
+            if key in keys:                  # identical inputs (an axis value given twice): one run
+                duplicates += 1
+                continue
+            keys.add(key)
             runs.append(Run(key=key, index=len(runs), point=pt.index, replicate=r, seed=seed, overrides=overrides,
                             params=params, model_key=mkey))
     axes = {"grid": [p for p, _, _ in grid], "zip": [[p for p, _, _ in z] for z in zips],
             "random": [p for p, _, _ in rnd]}
     spec_hash = _sha(canonical({"study": st.model_dump(mode="json"), "base": base_resolved, "nqcs": version}))
     return Plan(loaded=loaded, points=points, runs=runs, skipped=[(p, e) for p, _, e in skipped],
-                base_resolved=base_resolved, axes=axes, version=version, spec_hash=spec_hash)
+                base_resolved=base_resolved, axes=axes, version=version, spec_hash=spec_hash, duplicates=duplicates)

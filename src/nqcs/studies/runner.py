@@ -97,6 +97,27 @@ def prepared(ctx, doc, model_key):
     return _MODELS[model_key]
 
 
+def warm_up(chunk) -> None:
+    """Build the first run's model and call its kernel for one step, in this process (errors are left to the run).
+
+    The sweep's own process calls it before starting workers: a kernel compiles once into the disk caches
+    the workers load, and a forked worker starts with the model built. One step only: a user function that
+    fails later in a run fails in a worker, where it is a row, never here.
+    """
+    from ..simulate import simulate_prepared
+
+    ctx, r = chunk["context"], chunk["runs"][0]
+    doc = chunk["points"][r["point"]][0]
+    try:
+        sc, system, model, memo, _ = prepared(ctx, doc, r["model_key"])
+        sim = sc.simulation
+        simulate_prepared(system, model, memo, min(sim.horizon, sim.max_step), xp0=sc.initial.xp0,
+                          xr0=sc.initial.xr0, xc0=sc.initial.xc0, seed=0, max_step=sim.max_step,
+                          max_norm=sim.max_norm, engine=sim.engine)
+    except Exception:  # noqa: BLE001 - the run itself reports what is wrong
+        pass
+
+
 def _simulate(ctx, doc, model_key, ss) -> dict:
     from ..simulate import _build_result, simulate_prepared
 

@@ -16,7 +16,7 @@ class SweepSummary:
     ``planned`` runs in the study; ``already_stored`` of them were skipped (resume); ``ran`` now;
     ``stored`` rows of this study's plan in the store afterwards (``complete`` when all of them);
     ``statuses``: the count of each status over the store; ``skipped_points``: points left out by
-    ``on_invalid = "skip"``.
+    ``on_invalid = "skip"``; ``duplicates``: runs of identical inputs (an axis value given twice) planned once.
     """
 
     study: str
@@ -27,6 +27,7 @@ class SweepSummary:
     stored: int
     statuses: dict = field(default_factory=dict)
     skipped_points: int = 0
+    duplicates: int = 0
     executor: str = ""
     wall_s: float = 0.0
 
@@ -89,8 +90,8 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
     Raises :class:`~nqcs.studies.StudyError` for an invalid study and :class:`~nqcs.studies.StoreError`
     for a store that cannot be used, both before anything runs or is written.
     """
-    from .executors import get_executor
-    from .runner import make_chunks, run_chunk
+    from .executors import LocalExecutor, get_executor
+    from .runner import make_chunks, run_chunk, warm_up
     from .store import open_store
 
     t0 = time.perf_counter()
@@ -111,13 +112,11 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
         if progress:
             progress(0, len(todo))
         if todo:
-            # the first run here: its kernel compiles (or loads) once, into the disk caches the workers load
-            # from, and a forked worker starts with its model already built
-            first = run_chunk(make_chunks(plan, todo[:1], 1)[0])
-            ran += st.insert(first, roles)
-            if progress:
-                progress(ran, len(todo))
-            rest = todo[1:]
+            if not (isinstance(ex, LocalExecutor) and ex.workers == 1):
+                # the first model here: its kernel compiles (or loads) once, into the disk caches the workers
+                # load from, and a forked worker starts with the model already built
+                warm_up(make_chunks(plan, todo[:1], 1)[0])
+            rest = todo
             if rest:
                 with ex:
                     size = chunk_size or _chunk_size(len(rest), ex.workers, plan.study.kind)
@@ -133,6 +132,7 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
         statuses = dict(st.con.execute("SELECT status, COUNT(*) FROM runs GROUP BY status").fetchall())
         return SweepSummary(study=plan.study.name, store=Path(store), planned=len(plan.runs), already_stored=before,
                             ran=ran, stored=len(keys & now), statuses=statuses, skipped_points=len(plan.skipped),
+                            duplicates=plan.duplicates,
                             executor=ex.describe(), wall_s=time.perf_counter() - t0)
     finally:
         st.close()
