@@ -325,3 +325,19 @@ def test_the_tod_masp_example_runs_at_a_reduced_size_beside_the_certified_curve(
     assert df["masp_T[arm2]"].iloc[0] > cert["curves"]["arm2"]["T"][0]
     page = nqcs.studies.write_study_report(tmp_path / "m.sqlite").read_text()
     assert "Empirical MASP-MAD curve beside the certified one" in page
+
+
+def test_the_readme_and_docs_show_the_example_study_as_it_is():
+    import re
+
+    readme = (EXAMPLES.parent / "README.md").read_text()
+    block = re.search(r"## Studies.*?```toml\n(.*?)```", readme, flags=re.S).group(1)
+    shown = tomllib.loads(block)
+    real = tomllib.loads((EXAMPLES / "study_rr_T_delta.toml").read_text())
+    assert {k: real[k] for k in shown} == shown
+    docs = (EXAMPLES.parent / "docs" / "studies.md").read_text()
+    for name in ("test_a_sweep_killed_three_times_and_resumed_stores_exactly_the_uninterrupted_rows",
+                 "test_a_dask_worker_killed_mid_study_loses_no_run_and_duplicates_none",
+                 "test_a_run_that_kills_its_local_worker_is_given_up_alone_and_the_study_completes",
+                 "test_diverged_runs_and_user_exceptions_are_rows_and_the_study_goes_on"):
+        assert name in docs
