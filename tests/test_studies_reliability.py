@@ -163,3 +163,31 @@ def test_a_run_that_kills_its_local_worker_is_given_up_alone_and_the_study_compl
     bad = df[df["status"] == "error"]
     assert set(bad["system.plant.params.die"]) == {1.0}
     assert bad["message"].str.contains("the worker process running it died 3 times").all()
+
+
+def test_ctrl_c_stops_the_sweep_with_130_and_keeps_what_finished(tmp_path):
+    f = write_study(tmp_path / "s.toml", _long_study())
+    store = tmp_path / "s.sqlite"
+    cmd, env = _cli(["sweep", str(f), "--store", str(store), "--workers", "2", "--quiet"])
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    t0 = time.time()
+    while p.poll() is None and _rows(store) == 0 and time.time() - t0 < 60:
+        time.sleep(0.02)
+    os.killpg(p.pid, signal.SIGINT)                       # Ctrl-C reaches the sweep and its workers
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 130, out + err
+    assert "interrupted" in out and "run the same command again to resume" in out and "Traceback" not in out + err
+    n = _rows(store)
+    assert 0 < n < 900
+    df = load_study(store)
+    assert len(df) == n and df["key"].is_unique and set(df["status"]) == {"success"}
+
+
+def test_a_scheduler_that_does_not_answer_is_refused_and_writes_no_store(tmp_path):
+    pytest.importorskip("distributed")
+    from nqcs.studies import DaskExecutor, ExecutorError
+
+    with pytest.raises(ExecutorError, match="cannot connect to a Dask scheduler"):
+        sweep(study(), tmp_path / "s.sqlite", executor=DaskExecutor(scheduler="tcp://127.0.0.1:9", connect_timeout=1))
+    assert not list(tmp_path.iterdir())

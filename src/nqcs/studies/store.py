@@ -134,9 +134,10 @@ def _locked(err) -> bool:
 class Store:
     """A study store open for writing by this process (use :func:`open_store`; close it, or use ``with``)."""
 
-    def __init__(self, path: Path, con, lock_fd):
+    def __init__(self, path: Path, con, lock_fd, created: bool = False):
         self.path = path
         self.con = con
+        self.created = created
         self._lock_fd = lock_fd
         self._cols = {r[1] for r in con.execute("PRAGMA table_info(runs)")}
 
@@ -152,13 +153,28 @@ class Store:
         return r[0] if r else None
 
     # -- writing ---------------------------------------------------------------------------
+    def check_study(self, plan):
+        """StoreError when the store holds the runs of another study (by name)."""
+        name = self.study_name()
+        if name is not None and name != plan.study.name:
+            raise StoreError(f"{self.path}: holds the runs of study {name!r}, not {plan.study.name!r}; give another "
+                             "store (or keep the study's name)")
+
+    def discard_if_new(self):
+        """Remove the store when this process created it and nothing was stored (a sweep that could not start)."""
+        if self.created and self.count() == 0:
+            self.close()
+            for suffix in ("", "-wal", "-shm", "-journal"):
+                try:
+                    os.unlink(f"{self.path}{suffix}")
+                except OSError:
+                    pass
+
     def record_study(self, plan, text: str | None):
         """Claim the store for this study (its name) and record this run of the study file."""
         st = plan.study
+        self.check_study(plan)
         name = self.study_name()
-        if name is not None and name != st.name:
-            raise StoreError(f"{self.path}: holds the runs of study {name!r}, not {st.name!r}; give another store "
-                             "(or keep the study's name)")
         with self._tx():
             if name is None:
                 self.con.execute("INSERT OR REPLACE INTO meta VALUES ('study', ?)", (st.name,))
@@ -214,8 +230,11 @@ class Store:
         return _T()
 
     def close(self):
+        if self.con is None:
+            return
         try:
             self.con.close()
+            self.con = None
         finally:
             if self._lock_fd is not None:
                 os.close(self._lock_fd)          # releases the flock
@@ -242,6 +261,7 @@ def open_store(path, *, timeout: float = 2.0) -> Store:
     import fcntl
 
     path = Path(path)
+    existed = path.exists()
     exists = _check_file(path, write=True)
     fd = None
     if exists:
@@ -287,8 +307,7 @@ def open_store(path, *, timeout: float = 2.0) -> Store:
                             from None
                     raise
         con.execute("PRAGMA synchronous = FULL")       # a committed batch survives a power cut too
-        store = Store(path, con, fd)
-        return store
+        return Store(path, con, fd, created=not existed)
     except BaseException:
         con.close()
         if fd is not None:

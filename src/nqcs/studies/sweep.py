@@ -102,31 +102,41 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
     text = _source_text(plan.loaded.source)
     st = open_store(store)
     try:
-        st.record_study(plan, text)
+        st.check_study(plan)                 # a store of another study: refused before anything is written
         stored = st.keys()
         todo = [r for r in plan.runs if r.key not in stored]
         before = len(plan.runs) - len(todo)
         roles = {c: "param" for r in plan.runs[:1] for c in r.params}
         roles.update({c: "param" for p in plan.points[:1] for c in p.params})
         ran = 0
-        if progress:
-            progress(0, len(todo))
-        if todo:
-            if not (isinstance(ex, LocalExecutor) and ex.workers == 1):
-                # the first model here: its kernel compiles (or loads) once, into the disk caches the workers
-                # load from, and a forked worker starts with the model already built
-                warm_up(make_chunks(plan, todo[:1], 1)[0])
-            rest = todo
-            if rest:
-                with ex:
-                    size = chunk_size or _chunk_size(len(rest), ex.workers, plan.study.kind)
-                    chunks = make_chunks(plan, rest, size)
-                    for i, res in ex.results(run_chunk, chunks, split=_split):
-                        if isinstance(res, BaseException):       # given up: its runs are rows that say why
-                            res = _lost_rows(getattr(res, "item", chunks[i]), res)
-                        ran += st.insert(res, roles)
-                        if progress:
-                            progress(ran, len(todo))
+        if not todo:
+            st.record_study(plan, text)
+            if progress:
+                progress(0, 0)
+        else:
+            try:
+                ex.__enter__()               # a cluster that cannot start: nothing written (a new store removed)
+            except BaseException:
+                st.discard_if_new()
+                raise
+            try:
+                st.record_study(plan, text)
+                if progress:
+                    progress(0, len(todo))
+                if not (isinstance(ex, LocalExecutor) and ex.workers == 1):
+                    # the first model here: its kernel compiles (or loads) once, into the disk caches the workers
+                    # load from, and a forked worker starts with the model already built
+                    warm_up(make_chunks(plan, todo[:1], 1)[0])
+                size = chunk_size or _chunk_size(len(todo), ex.workers, plan.study.kind)
+                chunks = make_chunks(plan, todo, size)
+                for i, res in ex.results(run_chunk, chunks, split=_split):
+                    if isinstance(res, BaseException):       # given up: its runs are rows that say why
+                        res = _lost_rows(getattr(res, "item", chunks[i]), res)
+                    ran += st.insert(res, roles)
+                    if progress:
+                        progress(ran, len(todo))
+            finally:
+                ex.__exit__(None, None, None)
         keys = {r.key for r in plan.runs}
         now = st.keys()
         statuses = dict(st.con.execute("SELECT status, COUNT(*) FROM runs GROUP BY status").fetchall())
