@@ -58,15 +58,18 @@ def study_benchmarks(res, raw, log, quick=False):
     with tempfile.TemporaryDirectory() as tmp:
         f = Path(tmp, "study.toml")
         f.write_text(STUDY_10K.format(base=ROOT / "examples" / "paper_fig1_rr.toml", n=n))
+        warm = Path(tmp, "warm.toml")
+        warm.write_text(STUDY_10K.format(base=ROOT / "examples" / "paper_fig1_rr.toml", n=4))
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")]))
         nqcs_cmd = [sys.executable, "-c", "from nqcs.cli import app; app()"]
 
-        def timed(*args):
+        def timed(*args, study=f):
             t0 = time.perf_counter()
-            subprocess.run(nqcs_cmd + ["sweep", str(f), *args, "--quiet"], env=env, check=True, capture_output=True)
+            subprocess.run(nqcs_cmd + ["sweep", str(study), *args, "--quiet"], env=env, check=True,
+                           capture_output=True)
             return time.perf_counter() - t0
 
-        timed("--store", str(Path(tmp, "warm.sqlite")), "--workers", "1")   # kernels into the disk caches
+        timed("--store", str(Path(tmp, "warm.sqlite")), "--workers", "1", study=warm)   # kernels into the caches
         suffix = "" if not quick else "_quick"
         res["study_10k_local_s" + suffix] = timed("--store", str(Path(tmp, "local.sqlite")))
         log(f"study of {n} runs, nqcs sweep, local executor: {res['study_10k_local_s' + suffix]:.2f} s")
