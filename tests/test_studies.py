@@ -341,3 +341,14 @@ def test_the_readme_and_docs_show_the_example_study_as_it_is():
                  "test_a_run_that_kills_its_local_worker_is_given_up_alone_and_the_study_completes",
                  "test_diverged_runs_and_user_exceptions_are_rows_and_the_study_goes_on"):
         assert name in docs
+
+
+def test_a_choice_of_mixed_values_exports_and_reports(tmp_path):
+    doc = study(replicates=3, grid={}, random={"networks[0].protocol": {"choice": ["rr", "tod"]}})
+    s = sweep(doc, tmp_path / "c.sqlite", workers=1, progress=True)
+    assert s.complete
+    df = load_study(tmp_path / "c.sqlite")
+    assert set(df["networks[0].protocol"]) <= {"rr", "tod"}
+    nqcs.studies.export_parquet(tmp_path / "c.sqlite", tmp_path / "c.parquet")
+    page = nqcs.studies.write_study_report(tmp_path / "c.sqlite").read_text()
+    assert "Spread over 3 runs" in page

@@ -42,6 +42,10 @@ def export_parquet(store, out):
         raise ImportError(f"export to parquet needs pyarrow: pip install 'nqcs[dask]' ({err})") from None
     df = load_study(store)
     df.attrs = {}                       # parquet keeps columns; the roles are in the store
+    for c in df.columns:                # a column of mixed kinds (a choice of numbers and names) as text
+        kinds = {type(v) for v in df[c] if v is not None}
+        if df[c].dtype == object and len(kinds - {int, float}) and len(kinds) > 1:
+            df[c] = [None if v is None else str(v) for v in df[c]]
     out = Path(out)
     with atomic_write(out) as f:
         df.to_parquet(f, index=False)

@@ -303,22 +303,11 @@ def _short(v) -> str:
 
 
 # -- reading ---------------------------------------------------------------------------------
-_TABLES = ("set", "grid", "random")
-
-
 def _format(err: ValidationError, doc) -> list[str]:
-    """Pydantic's errors in the scenario style; a key of [grid], [set], ... is quoted as it is written."""
+    """Pydantic's errors in the scenario style (paths, values, the closest valid key)."""
     from ..scenario import _format_errors
 
-    out = []
-    for line, e in zip(_format_errors(err, Study), err.errors(include_url=False)):
-        loc = e["loc"]
-        if len(loc) >= 2 and loc[0] in _TABLES + ("zip",):
-            k = 2 if loc[0] == "zip" else 1
-            head = format_path(loc[:k])
-            line = f'{head}."{loc[k]}"' + line[len(format_path(loc[:k + 1])):] if len(loc) > k else line
-        out.append(line)
-    return out
+    return _format_errors(err, Study)
 
 
 def parse_study(doc, source: str = "study", base_dir=None) -> "LoadedStudy":

@@ -80,8 +80,9 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
         processes, or the cluster at ``scheduler`` (``"tcp://host:8786"``).
     workers : int, optional
         Processes (default: all cores; ``1`` with ``"local"`` runs in this process).
-    progress : callable, optional
-        ``progress(done, total)`` after every stored batch (``total``: the runs to do now).
+    progress : callable or bool, optional
+        ``progress(done, total)`` after every stored batch (``total``: the runs to do now); ``True``
+        shows the progress bar of ``nqcs sweep``.
     chunk_size : int, optional
         Runs per task (default: up to 256, at least four tasks per worker).
 
@@ -99,6 +100,15 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
         raise ValueError(f"chunk_size={chunk_size!r} must be a whole number >= 1")
     plan = plan_study(study)
     ex = get_executor(executor, workers, scheduler)
+    bar = None
+    if progress is True:
+        from rich.console import Console
+
+        from .cli import _Bar
+
+        progress = bar = _Bar(Console(), plan.study.name, len(plan.runs))
+    elif progress is False:
+        progress = None
     text = _source_text(plan.loaded.source)
     st = open_store(store)
     try:
@@ -146,6 +156,8 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
                             executor=ex.describe(), wall_s=time.perf_counter() - t0)
     finally:
         st.close()
+        if bar is not None:
+            bar.stop()
 
 
 def _split(chunk):
