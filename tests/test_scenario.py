@@ -11,7 +11,9 @@ import nqcs
 from nqcs.cli import app
 from nqcs.scenario import ScenarioError, load_scenario, parse_scenario, run_scenario
 
-EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.toml"))
+# scenario files (the study files examples/study_*.toml are tested in tests/test_studies.py)
+EXAMPLES = sorted(p for p in (Path(__file__).resolve().parents[1] / "examples").glob("*.toml")
+                  if not p.name.startswith("study_"))
 
 BASE = """
 name = "t"
