@@ -63,15 +63,25 @@ def study_benchmarks(res, raw, log, quick=False):
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")]))
         nqcs_cmd = [sys.executable, "-c", "from nqcs.cli import app; app()"]
 
-        def timed(*args, study=f):
+        cpu = {}
+
+        def timed(*args, study=f, key=None):
+            import resource
+
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            load = os.getloadavg()[0]
             t0 = time.perf_counter()
             subprocess.run(nqcs_cmd + ["sweep", str(study), *args, "--quiet"], env=env, check=True,
                            capture_output=True)
-            return time.perf_counter() - t0
+            wall = time.perf_counter() - t0
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            if key:   # CPU seconds of the sweep and its workers, and the machine's load when it started
+                cpu[key] = {"cpu_s": (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime), "loadavg_1min": load}
+            return wall
 
         timed("--store", str(Path(tmp, "warm.sqlite")), "--workers", "1", study=warm)   # kernels into the caches
         suffix = "" if not quick else "_quick"
-        res["study_10k_local_s" + suffix] = timed("--store", str(Path(tmp, "local.sqlite")))
+        res["study_10k_local_s" + suffix] = timed("--store", str(Path(tmp, "local.sqlite")), key="local")
         log(f"study of {n} runs, nqcs sweep, local executor: {res['study_10k_local_s' + suffix]:.2f} s")
         try:
             import distributed  # noqa: F401
@@ -79,11 +89,12 @@ def study_benchmarks(res, raw, log, quick=False):
             log("study_10k_dask_s skipped: install the [dask] extra")
         else:
             res["study_10k_dask_s" + suffix] = timed("--store", str(Path(tmp, "dask.sqlite")), "--executor", "dask",
-                                                     "--workers", "2")
+                                                     "--workers", "2", key="dask")
             log(f"study of {n} runs, nqcs sweep, 2-worker LocalCluster: {res['study_10k_dask_s' + suffix]:.2f} s")
         reps = [timed("--store", str(Path(tmp, "local.sqlite"))) for _ in range(3)]
         res["resume_overhead_s" + suffix] = statistics.median(reps)
         raw["resume_overhead_s"] = reps
+        res["study_cpu"] = cpu          # the machine may be shared: what the sweeps used, beside the wall times
         log(f"the finished study run again (everything stored): {res['resume_overhead_s' + suffix]:.2f} s")
 
 USER_MODULE = """
