@@ -175,8 +175,13 @@ class DaskExecutor(Executor):
             raise ExecutorError(f"the dask executor needs dask.distributed: pip install 'nqcs[dask]' ({err})") from None
         try:
             if self.scheduler is None:
-                self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                            dashboard_address=None, silence_logs=logging.ERROR)
+                import dask
+
+                # a worker's statistical profiler samples its threads every 10 ms: about a fifth of the CPU of
+                # a run of this size; the cluster is ours, so it is switched off (a --scheduler cluster keeps its own)
+                with dask.config.set({"distributed.worker.profile.enabled": False}):
+                    self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                                dashboard_address=None, silence_logs=logging.ERROR)
                 self.client = Client(self.cluster)
             else:
                 self.client = Client(self.scheduler, timeout=self.connect_timeout)
