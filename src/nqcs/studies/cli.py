@@ -102,6 +102,12 @@ def sweep_command(args, store, executor, workers, scheduler, quiet, parquet, con
         console.print(Text(f"interrupted: the runs that finished are in {store}; run the same command again to "
                            "resume", style="yellow"))
         return 130
+    except Exception as err:  # noqa: BLE001 - a full disk, a store removed under us: said, never a traceback
+        if bar:
+            bar.stop()
+        _red(console, f"the sweep stopped: {type(err).__name__}: {err}; the runs stored so far are kept in {store} "
+                      "(run the same command again to resume)")
+        return 1
     finally:
         if bar:
             bar.stop()
