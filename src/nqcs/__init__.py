@@ -40,6 +40,7 @@ __all__ = [
     "Quantizer", "UniformQuantizer", "Zoom",
     "Trigger", "TimeTriggered", "PaperETM", "NormW", "WeightedW", "omega_interval", "TrackingErrorPhi",
     "TimingLaw", "Constant", "Uniform", "Trace",
-    "simulate", "simulate_batch", "FallbackWarning", "SimulationResult", "load", "diagnose", "sweep", "load_study",
+    "simulate", "simulate_batch", "FallbackWarning", "SimulationResult", "load", "diagnose",
     "Status", "CompileNotice", "STATUS_SUCCESS", "STATUS_DIVERGED", "__version__",
 ]
+__all__ += ["sweep", "load_study"]                     # studies (nqcs.studies): nqcs sweep in Python
