@@ -352,3 +352,23 @@ def test_a_choice_of_mixed_values_exports_and_reports(tmp_path):
     nqcs.studies.export_parquet(tmp_path / "c.sqlite", tmp_path / "c.parquet")
     page = nqcs.studies.write_study_report(tmp_path / "c.sqlite").read_text()
     assert "Spread over 3 runs" in page
+
+
+def test_the_stored_metrics_are_those_of_the_result_object():
+    from nqcs.examples import robot_arms as ra
+    from nqcs.studies.runner import metrics
+
+    res = nqcs.simulate(ra.build("tod", "event", T=0.014, Delta=0.0025), 3.0, xp0=ra.XP0, xr0=ra.XR0, seed=1)
+    m = metrics(res)
+    assert m["samples"] == int(res.samples.sum()) and m["transmissions"] == int(res.transmissions.sum())
+    for i, name in enumerate(res.network_names):
+        assert m[f"transmissions[{name}]"] == int(res.transmissions[i])
+        assert m[f"saturations[{name}]"] == int(res.saturations(i).sum())
+        tt = res.transmission_times(i)
+        assert m[f"max_inter_transmission[{name}]"] == float(np.diff(tt).max())
+        for k, node in enumerate(res.node_names[i]):
+            assert m[f"samples[{name}.{node}]"] == int(res.node_samples(i)[k])
+            assert m[f"transmissions[{name}.{node}]"] == int(res.node_transmissions(i)[k])
+            assert m[f"saturations[{name}.{node}]"] == int(res.saturations(i)[k])
+    assert m["max_tracking_error"] == res.meta["max_tracking_error"]
+    assert m["final_tracking_error"] == float(res.tracking_error_norm()[-1])

@@ -146,21 +146,28 @@ def metrics(res) -> dict:
     mte = res.meta.get("max_tracking_error")
     out = {"final_tracking_error": float(eta[-1]) if eta.size else None,
            "max_tracking_error": None if mte is None else float(mte)}
-    S, Tx = res.samples, res.transmissions
-    out["samples"] = int(S.sum())
-    out["transmissions"] = int(Tx.sum())
+    # one pass over the event log per network (the SimulationResult methods, fused: this runs for every run)
+    samp = res.event_kind == 0
+    tot_s = tot_t = 0
     for i, name in enumerate(res.network_names):
-        out[f"samples[{name}]"] = int(S[i])
-        out[f"transmissions[{name}]"] = int(Tx[i])
-        sat = res.saturations(i)
+        sel = samp & (res.event_network == i)
+        nodes, tx, sat = res.event_node[sel], res.event_transmitted[sel], res.event_saturated[sel]
+        k = len(res.node_names[i])
+        ns, nt, nsat = (np.bincount(nodes, minlength=k), np.bincount(nodes[tx], minlength=k),
+                        np.bincount(nodes[sat], minlength=k))
+        S, T = int(sel.sum()), int(tx.sum())
+        tot_s, tot_t = tot_s + S, tot_t + T
+        out[f"samples[{name}]"] = S
+        out[f"transmissions[{name}]"] = T
         out[f"saturations[{name}]"] = int(sat.sum())
         u = res.meta["mu_underflow"][i]
         out[f"mu_underflow_t[{name}]"] = None if u is None else float(u)
-        tt = res.transmission_times(i)
+        tt = res.event_t[sel][tx]
         out[f"max_inter_transmission[{name}]"] = float(np.max(np.diff(tt))) if tt.size >= 2 else None
-        ns, nt = res.node_samples(i), res.node_transmissions(i)
-        for k, node in enumerate(res.node_names[i]):
-            out[f"samples[{name}.{node}]"] = int(ns[k])
-            out[f"transmissions[{name}.{node}]"] = int(nt[k])
-            out[f"saturations[{name}.{node}]"] = int(sat[k])
+        for j, node in enumerate(res.node_names[i]):
+            out[f"samples[{name}.{node}]"] = int(ns[j])
+            out[f"transmissions[{name}.{node}]"] = int(nt[j])
+            out[f"saturations[{name}.{node}]"] = int(nsat[j])
+    out["samples"] = tot_s
+    out["transmissions"] = tot_t
     return out
