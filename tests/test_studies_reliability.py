@@ -23,7 +23,7 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 
 def _long_study(**kw):
     doc = study(replicates=150, **kw)               # 6 points x 150 = 900 runs
-    doc["base"]["simulation"]["horizon"] = 20.0
+    doc["base"]["simulation"]["horizon"] = 30.0        # a few seconds of work: the kills land mid-study
     return doc
 
 
@@ -57,7 +57,7 @@ def test_a_sweep_killed_three_times_and_resumed_stores_exactly_the_uninterrupted
         start = _rows(store)
         while p.poll() is None and _rows(store) <= start and time.time() - t0 < 60:
             time.sleep(0.02)                           # some batch of this attempt is committed: the study runs
-        time.sleep(rng.uniform(0.0, 0.4))               # then a random moment
+        time.sleep(rng.uniform(0.0, 0.3))               # then a random moment
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)            # the sweep and its workers, with no warning
             kills += 1
