@@ -191,3 +191,26 @@ def test_a_scheduler_that_does_not_answer_is_refused_and_writes_no_store(tmp_pat
     with pytest.raises(ExecutorError, match="cannot connect to a Dask scheduler"):
         sweep(study(), tmp_path / "s.sqlite", executor=DaskExecutor(scheduler="tcp://127.0.0.1:9", connect_timeout=1))
     assert not list(tmp_path.iterdir())
+
+
+def test_workers_left_behind_by_a_killed_sweep_do_not_hold_the_store(tmp_path):
+    f = write_study(tmp_path / "s.toml", _long_study())
+    store = tmp_path / "s.sqlite"
+    cmd, env = _cli(["sweep", str(f), "--store", str(store), "--workers", "2", "--quiet"])
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    t0 = time.time()
+    while p.poll() is None and _rows(store) == 0 and time.time() - t0 < 60:
+        time.sleep(0.02)
+    os.kill(p.pid, signal.SIGKILL)                        # the sweep alone: its workers are still running
+    p.wait()
+    import fcntl
+
+    fd = os.open(store, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)   # free at once: the lock died with the sweep
+    finally:
+        os.close(fd)
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass

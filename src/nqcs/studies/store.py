@@ -50,6 +50,24 @@ class StoreError(ValueError):
     """A store that cannot be used; the message names the file and the problem. Nothing was changed."""
 
 
+#: The lock file descriptors of this process's open stores; a forked worker closes its copies at once, so that
+#: the lock ends with the sweep's own process (a worker left behind after a kill -9 does not hold it).
+_LOCK_FDS: set = set()
+
+
+def _close_lock_copies():
+    for fd in list(_LOCK_FDS):
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _LOCK_FDS.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_close_lock_copies)
+
+
 def _q(name: str) -> str:
     return '"' + name.replace('"', '""') + '"'
 
@@ -139,6 +157,8 @@ class Store:
         self.con = con
         self.created = created
         self._lock_fd = lock_fd
+        if lock_fd is not None:
+            _LOCK_FDS.add(lock_fd)
         self._cols = {r[1] for r in con.execute("PRAGMA table_info(runs)")}
 
     # -- what is stored --------------------------------------------------------------------
@@ -237,6 +257,7 @@ class Store:
             self.con = None
         finally:
             if self._lock_fd is not None:
+                _LOCK_FDS.discard(self._lock_fd)
                 os.close(self._lock_fd)          # releases the flock
                 self._lock_fd = None
 
