@@ -372,3 +372,19 @@ def test_the_stored_metrics_are_those_of_the_result_object():
             assert m[f"saturations[{name}.{node}]"] == int(res.saturations(i)[k])
     assert m["max_tracking_error"] == res.meta["max_tracking_error"]
     assert m["final_tracking_error"] == float(res.tracking_error_norm()[-1])
+
+
+def test_a_worker_builds_each_model_once_and_chunks_carry_their_points(monkeypatch):
+    import nqcs.compile as compile_pkg
+    from nqcs.studies import runner
+
+    p = plan_study(study(replicates=4))
+    chunks = runner.make_chunks(p, p.runs, 8)
+    assert [len(c["runs"]) for c in chunks] == [8, 8, 8] and all(len(c["points"]) == 2 for c in chunks)
+    built = []
+    real = compile_pkg.compile_model
+    monkeypatch.setattr(compile_pkg, "compile_model", lambda s: built.append(1) or real(s))
+    monkeypatch.setattr(runner, "_MODELS", {})
+    rows = [row for c in chunks for row in runner.run_chunk(c)]
+    assert len(rows) == 24 and len(built) == 6                 # six points: six models for 24 runs
+    assert {r["status"] for r in rows} == {"success"}

@@ -685,19 +685,22 @@ def _parse(text, source):
     return _parse_doc(doc, source)
 
 
-def parse_scenario_doc(doc: dict, source: str = "scenario", base_dir=None):
+def parse_scenario_doc(doc: dict, source: str = "scenario", base_dir=None, *, run_checks: bool = True):
     """Validate a scenario already read into a dict (TOML's tables); as :func:`parse_scenario`.
 
     Used by :mod:`nqcs.studies`, which changes fields of a base scenario before validating each point.
+    ``run_checks=False`` leaves out what :func:`simulate` checks again when it runs (the initial states,
+    the run options, the memory a run needs, a first call of the user's functions): a study's worker
+    builds a point that its plan has validated in full.
     """
     token = _BASE_DIR.set(None if base_dir is None else Path(base_dir).resolve())
     try:
-        return _parse_doc(doc, source)
+        return _parse_doc(doc, source, run_checks)
     finally:
         _BASE_DIR.reset(token)
 
 
-def _parse_doc(doc, source):
+def _parse_doc(doc, source, run_checks=True):
     try:
         sc = Scenario.model_validate(doc)
     except ValidationError as err:
@@ -708,7 +711,7 @@ def _parse_doc(doc, source):
     except ScenarioError as err:
         # the run options do not depend on the system: report them in the same pass
         raise ScenarioError(source, err.errors + _check_run(sc, None)) from None
-    errs = _check_initial(sc, system) + _check_run(sc, system)
+    errs = _check_initial(sc, system) + _check_run(sc, system) if run_checks else []
     if errs:
         raise ScenarioError(source, errs)
     return sc, system

@@ -87,7 +87,8 @@ def prepared(ctx, doc, model_key):
     hit = _MODELS.get(model_key)
     if hit is not None:
         return hit
-    sc, system = parse_scenario_doc(doc, "scenario", base_dir=ctx["base_dir"])
+    # the plan validated the point in full; the checks simulate repeats are left out (they compile the model too)
+    sc, system = parse_scenario_doc(doc, "scenario", base_dir=ctx["base_dir"], run_checks=False)
     model = compile_model(system)
     if len(_MODELS) >= _MAX_MODELS:                  # a long grid: keep the memory of a worker bounded
         _MODELS.pop(next(iter(_MODELS)))
