@@ -1,5 +1,6 @@
 """Scenario files: validation with paths, every example runs, the run folder reproduces the run, the CLI."""
 import json
+import math
 import re
 from pathlib import Path
 
@@ -204,6 +205,40 @@ def test_robot_arms_etm_constants_follow_the_arm_not_the_position():
         parse_scenario(mixed, "mixed.toml")
 
 
+def test_robot_arms_etm_constants_follow_the_networks_own_node_count():
+    """lambda_i = max{sqrt((ell_i - 1)/ell_i), omega n + Omega} (Section V) with the network's own ell_i."""
+    from nqcs.examples import robot_arms as ra
+
+    two = FIG1.replace('{ name = "q11", signals = ["yp.q11", "yr.q11"]', '{ name = "q1", signals = ["yp.q11", '
+                       '"yr.q11", "yp.q12", "yr.q12"]', 1)
+    two = re.sub(r'\n  \{ name = "q12", signals = \["yp.q12", "yr.q12"\][^\n]*', "", two, count=1)
+    _, s = parse_scenario(two, "two.toml")
+    arm1, arm2 = s.networks
+    assert (len(arm1.nodes), len(arm2.nodes)) == (2, 3)
+    # ell = 2: sqrt(1/2) < omega n + Omega = 0.25 * 0.8 + 0.6 = 0.8; ell = 3: sqrt(2/3) = 0.8165 > 0.8
+    assert arm1.trigger.lambda_bar == pytest.approx(0.8, abs=1e-12)
+    assert arm2.trigger.lambda_bar == pytest.approx(math.sqrt(2.0 / 3.0), abs=1e-12)
+    k = {ell: ra.arm_constants("rr", 0, ell=ell) for ell in (1, 3, 4)}
+    assert (k[1]["lambda_floor"], k[1]["M"]) == (0.0, 1.0) and k[3]["M"] == pytest.approx(math.sqrt(3.0))
+    assert k[4]["lambda"] == pytest.approx(math.sqrt(0.75)) and k[4]["L0"] == pytest.approx(2 * k[4]["D"])
+    with pytest.raises(ValueError, match="ell=0: the number of nodes of an arm's network must be a positive"):
+        ra.arm_constants("tod", 0, ell=0)
+
+
+def test_robot_arms_etm_refuses_an_arm_split_across_networks():
+    split = FIG1.replace('  { name = "u1", signals = ["uc.u1", "uf.u1"]', '  # u1 moved', 1) + """
+[[networks]]
+name = "arm1u"
+protocol = "round-robin"
+timing = { law = "constant", interval_max = 0.01, delay_max = 0.0015 }
+trigger = { kind = "time" }
+nodes = [{ name = "u1", signals = ["uc.u1", "uf.u1"] }]
+"""
+    with pytest.raises(ScenarioError, match=r"networks\[0\].trigger.kind = 'robot-arms-etm': network 'arm1' carries "
+                                            r"arm 1, but network 'arm1u' carries signals of arm 1 too"):
+        parse_scenario(split, "split.toml")
+
+
 def test_robot_arms_etm_omega_is_checked_against_the_networks_own_quantizers():
     ok = FIG1.replace("omega = 0.6 }", "omega = 0.9 }")       # zoom Omega 0.9: interval (0, 0.125)
     _, s = parse_scenario(ok, "ok.toml")
@@ -231,7 +266,7 @@ def test_a_delay_equal_to_the_interval_validates_and_runs(tmp_path):
 
 @pytest.mark.parametrize("old, new, path", [
     ("seeds = [0]", "seeds = [-1]", r"simulation.seeds\[0\] = -1: input should be greater than or equal to 0"),
-    ("seeds = [0]", "seeds = [1, 1]", r"simulation.seeds = \[1, 1\]: .* given more than once"),
+    ("seeds = [0]", "seeds = [1, 1]", r"simulation.seeds: seed\(s\) \[1\] given more than once"),
     ("seeds = [0]", "seeds = [true]", r"simulation.seeds\[0\] = True: input should be a valid integer"),
     ("horizon = 8.0", 'horizon = "8"', r"simulation.horizon = '8': .* must be a number"),
     ("horizon = 8.0", "horizon = 8.0\nmax_step = 0.0", r"simulation.max_step = 0.0"),
@@ -472,3 +507,71 @@ def test_a_huge_array_is_named_not_printed_and_empty_names_are_refused():
     assert max(len(e) for e in ei.value.errors) < 400 and "characters)" in ei.value.errors[0]
     with pytest.raises(ValueError, match=r"state_names\[1\] is empty"):
         nqcs.System.linear([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], np.eye(2), state_names=["a", " "])
+
+
+WAVES = """
+name = "waves"
+[system]
+kind = "custom"
+plant = { kind = "linear", A = [[0.0, 1.0], [-4.0, -0.2]], B = [[0.0], [1.0]], C = [[1.0, 0.0], [0.0, 1.0]] }
+controller = { kind = "linear", D = [[-6.0, -3.0, 1.0]], input = "error" }
+[initial]
+xp0 = [1.0, 0.0, 3.0]
+xr0 = [0.0, 0.0]
+[simulation]
+horizon = -1.0
+max_step = inf
+seeds = [-1, 0]
+colour = "red"
+[[networks]]
+name = "loop"
+timing = { law = "constant", interval_max = 0.05, delay_max = 0.09 }
+nodes = [ { name = "all", signals = ["yp", "yr", "ucc"] } ]
+[[networks]]
+name = "loop"
+timing = { law = "uniform", interval_max = 0.05 }
+tau0 = 1.0
+nodes = [ { name = "x", signals = ["uf"], quantizer = { kind = "uniform", error_bound = -1 } } ]
+"""
+
+
+def test_every_problem_whose_check_does_not_depend_on_another_comes_in_one_pass():
+    with pytest.raises(ScenarioError) as ei:
+        parse_scenario(WAVES, "waves.toml")
+    paths = [e.split(":")[0].split(" =")[0] for e in ei.value.errors]
+    assert paths == ["networks[1].nodes[0].quantizer.error_bound", "simulation.horizon", "simulation.seeds[0]",
+                     "simulation.colour", "networks[0].timing.delay_max", "networks[1].timing.interval_min",
+                     "networks[1].tau0", "networks[1].name", "system.controller.D", "networks[0].nodes[0].signals",
+                     "initial.xp0", "simulation.max_step"], ei.value.errors
+    # a plant that cannot be built hides only what depends on it (the state's length, the signals' names)
+    text = WAVES.replace("A = [[0.0, 1.0], [-4.0, -0.2]]", "A = [[0.0, 1.0]]")
+    with pytest.raises(ScenarioError) as ei:
+        parse_scenario(text, "waves.toml")
+    paths = [e.split(":")[0].split(" =")[0] for e in ei.value.errors]
+    assert "system.plant" in paths and "initial.xp0" not in paths and "networks[1].tau0" in paths
+    # every bad signal at once, the partition too, with the rest of the file valid
+    text = BASE.replace('signals = ["yp"]', 'signals = ["yp", "yq", "uc[7]"]').replace('signals = ["uc"]',
+                                                                                          'signals = ["yp[0]", "uc"]')
+    with pytest.raises(ScenarioError) as ei:
+        parse_scenario(text, "sig.toml")
+    assert [e.split(":")[0] for e in ei.value.errors] == ["networks[0].nodes[0].signals"] * 2 + [
+        "networks[1].nodes[0].signals"], ei.value.errors
+
+
+def test_sibling_modules_of_the_same_name_in_two_folders_are_each_their_own(tmp_path):
+    systems = []
+    for folder, gain in (("one", "1.0"), ("two", "2.0")):
+        d = tmp_path / folder
+        d.mkdir()
+        (d / "model_nqcs_same.py").write_text(PEND_MODEL.replace("+ u[0]", f"+ {gain} * u[0]"))
+        (d / "s.toml").write_text(PEND.replace("MOD", "model_nqcs_same"))
+        systems.append(load_scenario(d / "s.toml")[1])
+    f1, f2 = (s.plant.dynamics for s in systems)
+    assert f1 is not f2 and f1.__module__ != f2.__module__
+    x, u = np.zeros(2), np.ones(1)
+    assert f1(0.0, x, u, {"g": 9.81})[1] == 1.0 and f2(0.0, x, u, {"g": 9.81})[1] == 2.0
+    assert load_scenario(tmp_path / "one" / "s.toml")[1].plant.dynamics is f1          # loaded once per file
+    (tmp_path / "one" / "broken_nqcs.py").write_text("raise RuntimeError('no licence')\n")
+    (tmp_path / "one" / "b.toml").write_text(PEND.replace("MOD", "broken_nqcs"))
+    with pytest.raises(ScenarioError, match=r"cannot import it \(RuntimeError: no licence\)"):
+        load_scenario(tmp_path / "one" / "b.toml")

@@ -11,7 +11,6 @@ computed; the paper's are shown beside them under ``"paper"`` only.
 """
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import dataclass
@@ -23,7 +22,7 @@ import numpy as np
 from .claims import CLAIMS, evaluate_claims
 from .examples import robot_arms as ra
 from .simulate import simulate
-from .fileio import write_text
+from .fileio import save_figure, write_json, write_text
 
 __all__ = ["ReproduceOptions", "run_case", "reproduce", "CASE_IDS", "RHO_SWEEP", "VARIANTS", "network_tracking"]
 
@@ -141,12 +140,23 @@ def _case_figure(path, case, runs, primary):
     axes[3].set_title(f"{primary}: {axes[3].get_title()}", fontsize=7)
     fig.suptitle(f"{case['paper_figure']} counterpart: {case['protocol']}, T = {case['T']}, Delta = {case['Delta']}")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
-def _sweep_figure(path, sweep, tt_fraction=1.0):
-    """One column per protocol: transmissions/samples and tracking against rho_i / rho_bar_i."""
+#: Markers of the readings in rho_sweep.png, in VARIANTS order: hollow and of different shapes, so that
+#: readings lying on top of one another (eq-33 and eq-33+uf-direct, both on the time-triggered level) all show.
+_SWEEP_MARKERS = ("o", "s", "^", "v", "D", "P")
+
+
+def _sweep_fig(sweep, tt_fraction=1.0, near=0.02):
+    """The rho sweep's figure (returned, not saved): one column per protocol, transmissions/samples above,
+    max |eta_i| over the last 5 s below; one colour and marker per reading, one line style per network.
+
+    The time-triggered level is a wide grey band under the lines. Where some reading stays within ``near``
+    of it at every point of a panel, that panel gets an inset that zooms onto the band (those readings'
+    lines and the level, in % of the samples), so that such a line does not read as the level itself.
+    """
     from .plotting import _plt
 
     from matplotlib.lines import Line2D
@@ -154,22 +164,47 @@ def _sweep_figure(path, sweep, tt_fraction=1.0):
     plt = _plt()
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True)
     readings = list(dict.fromkeys(r["reading"] for r in sweep))
-    handles = [Line2D([], [], color=f"C{k}", marker="o", ms=3, label=rd) for k, rd in enumerate(readings)]
+    style = {rd: dict(color=f"C{k}", marker=_SWEEP_MARKERS[k % len(_SWEEP_MARKERS)], mfc="none", mew=1.1,
+                      ms=6.5 if _SWEEP_MARKERS[k % len(_SWEEP_MARKERS)] == "s" else 5)
+             for k, rd in enumerate(readings)}
+    handles = [Line2D([], [], label=rd, **style[rd]) for rd in readings]
     handles += [Line2D([], [], color="gray", ls=ls, label=f"network {i + 1}") for i, ls in enumerate(("-", "--"))]
-    handles.append(Line2D([], [], color="k", ls=":", label="time-triggered (every sample)"))
+    handles.append(Line2D([], [], color="0.6", lw=6, alpha=0.45, label="time-triggered (every sample)"))
     for col, p in enumerate(("rr", "tod")):
         ax, ax2 = axes[0, col], axes[1, col]
-        for k, rd in enumerate(readings):
+        ax.axhline(tt_fraction, color="0.6", lw=6, alpha=0.45, zorder=0, label="time-triggered")
+        on_level, curves = [], []
+        for rd in readings:
             rows = sorted((r for r in sweep if r["protocol"] == p and r["reading"] == rd),
                           key=lambda r: r["rho_fraction"])
+            if not rows:
+                continue
             x = [r["rho_fraction"] for r in rows]
+            fr_all = []
             for i in range(len(rows[0]["networks"])):
                 ls = "-" if i == 0 else "--"
-                ax.plot(x, [r["networks"][i]["transmissions"] / r["networks"][i]["samples"] for r in rows], ls,
-                        marker="o", ms=3, color=f"C{k}", alpha=0.85)
-                ax2.semilogy(x, [r["networks"][i]["max_tracking_error_last_5s"] for r in rows], ls, marker="o",
-                             ms=3, color=f"C{k}")
-        ax.axhline(tt_fraction, color="k", lw=1.2, ls=":")
+                name = rows[0]["networks"][i]["name"]
+                fr = [r["networks"][i]["transmissions"] / r["networks"][i]["samples"] for r in rows]
+                fr_all += fr
+                curves.append((rd, x, fr, ls, name))
+                ax.plot(x, fr, ls, lw=1.1, alpha=0.9, label=f"{rd}, {name}", **style[rd])
+                ax2.semilogy(x, [r["networks"][i]["max_tracking_error_last_5s"] for r in rows], ls, lw=1.1,
+                             label=f"{rd}, {name}", **style[rd])
+            if min(fr_all) >= tt_fraction - near:
+                on_level.append(rd)
+        if on_level:
+            ins = ax.inset_axes((0.5, 0.47, 0.48, 0.36))
+            lo = min(min(fr) for rd, _, fr, _, _ in curves if rd in on_level)
+            ins.axhline(100 * tt_fraction, color="0.6", lw=6, alpha=0.45, zorder=0)
+            for rd, x, fr, ls, name in curves:
+                if rd in on_level:
+                    ins.plot(x, [100 * f for f in fr], ls, lw=1.0, label=f"{rd}, {name}", **style[rd])
+            pad = max(0.1, 0.15 * 100 * (tt_fraction - lo))
+            ins.set_ylim(100 * lo - pad, 100 * tt_fraction + pad)
+            ins.set_xlim(ax.get_xlim())
+            ins.tick_params(labelsize=6.5)
+            ins.set_title("zoom on the time-triggered level, % of samples", fontsize=7)
+            ins.grid(True, alpha=0.3)
         ax.set_ylim(0, 1.08)
         ax.set_title(ra.CASES[p]["protocol"] + f" (T = {ra.CASES[p]['T']})")
         ax.set_ylabel("transmissions / samples")
@@ -180,23 +215,34 @@ def _sweep_figure(path, sweep, tt_fraction=1.0):
     fig.suptitle("The ETM across its certified gain range rho_i in (0, rho_bar_i) (eq 25-27)")
     fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return fig
+
+
+def _sweep_figure(path, sweep, tt_fraction=1.0):
+    """Write :func:`_sweep_fig` to ``path``."""
+    from .plotting import _plt
+
+    fig = _sweep_fig(sweep, tt_fraction)
+    save_figure(fig, path, dpi=120)
+    _plt().close(fig)
 
 
 # -- tables ------------------------------------------------------------------------------------
 def _md_table(by_reading, paper):
-    """Table 1 with one transmissions column per reading, beside the paper's."""
+    """Table 1 with one transmissions column per reading, beside the paper's, then each network's
+    |eta_i| per reading: the final value and the largest over the last 5 s."""
     rds = list(by_reading)
     head = ("| case | network | samples | " + " | ".join(f"transmissions, {r}" for r in rds) +
-            " | transmissions (paper) | " + " | ".join(f"max abs(eta_i) last 5 s, {r}" for r in rds) + " |")
-    out = [head, "|" + "---|" * (4 + 2 * len(rds))]
+            " | transmissions (paper) | " + " | ".join(f"final abs(eta_i), {r}" for r in rds) + " | " +
+            " | ".join(f"max abs(eta_i) last 5 s, {r}" for r in rds) + " |")
+    out = [head, "|" + "---|" * (4 + 3 * len(rds))]
     for k, cid in enumerate(CASE_IDS):
         key = cid if cid.endswith("event") else "time"
         rows = [by_reading[r][k] for r in rds]
         for i, n in enumerate(rows[0]["networks"]):
             cells = [cid, n["name"], str(n["samples"])] + [str(r["networks"][i]["transmissions"]) for r in rows]
             cells.append(str(paper[key][i]))
+            cells += [f"{r['networks'][i]['final_tracking_error']:.4g}" for r in rows]
             cells += [f"{r['networks'][i]['max_tracking_error_last_5s']:.4g}" for r in rows]
             out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out)
@@ -302,7 +348,7 @@ def reproduce(out: Path | str, opts: ReproduceOptions = ReproduceOptions(),
                            for cid in CASE_IDS] for rd in readings}
         table = {"reading": readings[0], "cases": by_reading[readings[0]], "paper": ra.PAPER_TABLE1,
                  "alternatives": [{"reading": rd, **VARIANTS[rd], "cases": by_reading[rd]} for rd in readings[1:]]}
-        write_text(out / "table1.json", json.dumps(table, indent=2))
+        write_json(out / "table1.json", table)
         write_text(out / "table1.md", "# Table 1 counterpart\n\n" + _md_table(by_reading, ra.PAPER_TABLE1) + "\n")
         route = [rd for rd in readings if VARIANTS[rd]["uf_over_network"] == VARIANTS[readings[0]]["uf_over_network"]]
         for key in ("rr", "tod"):
@@ -316,13 +362,13 @@ def reproduce(out: Path | str, opts: ReproduceOptions = ReproduceOptions(),
         emp = {key: f.result() for key, f in f_emp.items()}
         echo(f"empirical MASP by bisection: {sum(len(e['points']) for e in emp.values())} runs done after "
              f"{time.perf_counter() - t_start:.1f} s")
-    write_text(out / "rho_sweep.json", json.dumps({"rho_fractions": list(opts.rho_sweep), "runs": sweep}, indent=2))
+    write_json(out / "rho_sweep.json", {"rho_fractions": list(opts.rho_sweep), "runs": sweep})
     _sweep_figure(out / "rho_sweep.png", sweep)
     claims = []
     for rd in readings:
         claims += evaluate_claims(by_reading[rd], [s for s in sweep if s["reading"] == rd], reading=rd,
                                   track_tol=opts.track_tol)
-    write_text(out / "claims.json", json.dumps(claims, indent=2))
+    write_json(out / "claims.json", claims)
     for c in claims:
         echo(f"claim {c['claim']} ({c['reading']}): {'holds' if c['holds'] else 'FAILS'}")
     design_md = design_report.write(out, design, checks, emp, opts)
@@ -331,8 +377,8 @@ def reproduce(out: Path | str, opts: ReproduceOptions = ReproduceOptions(),
                 "etm_constants": {p: ra.etm_constants(p, opts.rho_fraction) for p in ("rr", "tod")},
                 "elapsed_s": time.perf_counter() - t_start,
                 "summaries": {f"{cid} ({rd})": res.summary() for (cid, rd), (_, res) in results.items()}}
-    write_text(out / "run.json", json.dumps(run_info, indent=2, default=_json_default))
-    write_text(out / "report.md", _report(by_reading, sweep, claims, results, opts, timings) + design_md)
+    write_json(out / "run.json", run_info, default=_json_default)
+    write_text(out / "report.md", _report(by_reading, sweep, claims, results, opts, timings, checks) + design_md)
     return table
 
 
@@ -344,14 +390,96 @@ def _json_default(v):
     raise TypeError(f"not JSON serialisable: {type(v).__name__}")
 
 
-def _report(by_reading, sweep, claims, results, opts, timings) -> str:
+def _verdict(claims, claim, reading):
+    return next(c["holds"] for c in claims if c["claim"] == claim and c["reading"] == reading)
+
+
+def _tx_pairs(cases, proto):
+    """``"arm1 428 vs 2300"`` per network: event- against time-triggered transmissions."""
+    ev, tt = cases[CASE_IDS.index(f"{proto}-event")], cases[CASE_IDS.index(f"{proto}-time")]
+    return ", ".join(f"{ne['name']} {ne['transmissions']} vs {nt['transmissions']}"
+                     for ne, nt in zip(ev["networks"], tt["networks"]))
+
+
+def _saved(cases):
+    """``"81.4 to 83.0 % fewer"``: the range over both protocols and every network of 1 - ET/TT transmissions."""
+    f = [100 * (1 - ne["transmissions"] / nt["transmissions"]) for p in ("rr", "tod")
+         for ne, nt in zip(cases[CASE_IDS.index(f"{p}-event")]["networks"],
+                           cases[CASE_IDS.index(f"{p}-time")]["networks"]) if nt["transmissions"]]
+    return f"{min(f):.1f} to {max(f):.1f} % fewer transmissions than time-triggered" if f else "no time-triggered count"
+
+
+def _err_pairs(cases, proto):
+    """``"arm1 1.786 vs 0.1739"`` per network: max |eta_i| over the last 5 s, event- against time-triggered."""
+    ev, tt = cases[CASE_IDS.index(f"{proto}-event")], cases[CASE_IDS.index(f"{proto}-time")]
+    return ", ".join(f"{ne['name']} {ne['max_tracking_error_last_5s']:.4g} vs {nt['max_tracking_error_last_5s']:.4g}"
+                     for ne, nt in zip(ev["networks"], tt["networks"]))
+
+
+def _headline(by_reading, claims, checks, track_tol) -> list[str]:
+    """The opening lines of report.md: does the primary reading save transmissions, does it still track,
+    and which reading does both -- every number from the runs of this job (``by_reading``: the case rows
+    of table1.json per reading; ``claims``: claims.json; ``checks``: the runs at the certified bounds)."""
+    rds = list(by_reading)
+    prim, cases = rds[0], by_reading[rds[0]]
+    saves, tracks = _verdict(claims, "et-saves", prim), _verdict(claims, "tracking-bounded", prim)
+    name = {"rr": "Round-Robin", "tod": "TOD"}
+    w_text = {"example-text": "W_i = omega_i |e_a| + |mu_i|", "eq-33": "W_i = |(e_eta, e_r, mu_i)|"}
+    route = "u_f over the network" if VARIANTS[prim]["uf_over_network"] else "u_f sent directly"
+    what = {(True, True): "saves transmissions and keeps tracking",
+            (True, False): "saves transmissions but loses tracking",
+            (False, True): "keeps tracking but does not save transmissions on every network",
+            (False, False): "neither saves transmissions on every network nor keeps tracking"}[(saves, tracks)]
+    warn = sorted({w["code"] for c in cases if c["trigger"] == "event" for w in c.get("warnings", [])})
+    L = [f"**In short: the primary reading, {prim} ({w_text[VARIANTS[prim]['w_reading']]}, {route}), {what}** "
+         f"(claims `et-saves` {'holds' if saves else 'fails'}, `tracking-bounded` {'holds' if tracks else 'fails'}"
+         f" at tolerance {track_tol:g}"
+         + (f"; warnings on its event-triggered runs: {', '.join(f'`{w}`' for w in warn)}" if warn else "")
+         + f"). It sends {_saved(cases)}, and its tracking error is, per network:", ""]
+    for p in ("rr", "tod"):
+        L.append(f"* {name[p]}: transmissions event- vs time-triggered {_tx_pairs(cases, p)}; max |eta_i| over "
+                 f"the last 5 s, event- vs time-triggered, {_err_pairs(cases, p)}.")
+    at = [c for c in checks if c["w_reading"] == VARIANTS[prim]["w_reading"] and VARIANTS[prim]["uf_over_network"]]
+    for p in dict.fromkeys(c["protocol"] for c in at):
+        cs = [c for c in at if c["protocol"] == p]
+        m = [c["max_tracking_error_last_window"] for c in cs]
+        lost = sum("tracking-lost" in c.get("warnings", []) for c in cs)
+        L.append(f"* {'also ' if not tracks else ''}at Theorem 1's certified bounds ({p}, T = {[round(t, 5) for t in cs[0]['T']]}): max |eta| over "
+                 f"the last 5 s {min(m):.4g} to {max(m):.4g} in {len(cs)} runs ({sum(x <= track_tol for x in m)} "
+                 f"within the tolerance, `tracking-lost` in {lost}).")
+    both = [r for r in rds if _verdict(claims, "et-saves", r) and _verdict(claims, "tracking-bounded", r)]
+    for r in both:
+        cs = by_reading[r]
+        L.append(f"* **{r} both saves and tracks** ({_saved(cs)}): " + "; ".join(
+            f"{name[p]} transmissions {_tx_pairs(cs, p)}, max |eta_i| over the last 5 s {_err_pairs(cs, p)}"
+            for p in ("rr", "tod")) + " (event- vs time-triggered).")
+    if not tracks:
+        L.append("* why the primary reading loses tracking: 'Deviations from the paper' below and "
+                 "docs/paper-notes.md items 25 and 35.")
+    if not both:
+        L.append(f"* no reading both saves transmissions on every network and keeps tracking (tolerance "
+                 f"{track_tol:g}).")
+    for r in rds[1:]:
+        if r not in both:
+            cs = by_reading[r]
+            L.append(f"* {r}: `et-saves` {'holds' if _verdict(claims, 'et-saves', r) else 'fails'}, "
+                     f"`tracking-bounded` {'holds' if _verdict(claims, 'tracking-bounded', r) else 'fails'}; "
+                     f"{_saved(cs)}: " + "; ".join(f"{name[p]} transmissions {_tx_pairs(cs, p)}"
+                                                   for p in ("rr", "tod")) + " (event- vs time-triggered).")
+    L.append("")
+    return L
+
+
+def _report(by_reading, sweep, claims, results, opts, timings, checks=()) -> str:
     c_rr, c_tod = ra.CASES["rr"], ra.CASES["tod"]
     rds = list(by_reading)
     prim = by_reading[rds[0]]
     k_rr = ra.etm_constants("rr", opts.rho_fraction)[0]
+    eq33 = ra.w_reading_lambda("eq-33")
     lines = [
         "# nqcs reproduction of Ren, Dimarogonas & Jungers, Section V",
         "",
+        *_headline(by_reading, claims, checks, opts.track_tol),
         "Two coupled single-link robot arms (eq 31-32), one network per arm with three nodes "
         "(`q_i1`, `q_i2`, `u_i`), zoom-quantized, constant sampling intervals and delays, "
         "the ETM of eq (25) with phi_i = |eta_i|^2 and two readings of W_i. Generated by `nqcs reproduce`; every "
@@ -375,7 +503,8 @@ def _report(by_reading, sweep, claims, results, opts, timings) -> str:
         f"{', '.join(rds[1:])}.",
         "* the constants of Theorem 1 are one consistent set of readings (see the Theorem 1 section and "
         "docs/paper-notes.md): gamma_i0 = sqrt(pi + varrho_i0 D_i^2) as printed (not the printed value 22.94), "
-        "lambda_i = sqrt(2/3) for both protocols.",
+        f"lambda_i = sqrt(2/3) for both protocols, derived for the example-text W. eq-33: {eq33['reason']} "
+        f"({eq33['detail']}); its runs use the same ETM gains, but no T_i, Delta_i is certified for it.",
         f"* x_p(0) = {tuple(opts.xp0)}, x_r(0) = {tuple(opts.xr0)}, held values start exact (e(0,0) = 0), "
         "first sample after one interval (tau_i(0,0) = 0).",
         "* quantizers: uniform, error bound n = 0.8, unbounded range; zoom mu_0 = 1, Omega = 0.6 at every arrival "

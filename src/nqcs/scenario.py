@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextvars
 import difflib
 import importlib
+import json
 import math
 import platform
 import re
@@ -29,10 +30,10 @@ from pathlib import Path
 from typing import Annotated, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, ValidationError, field_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, ValidationError
 
-__all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "parse_scenario_doc", "build_system",
-           "run_scenario"]
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "read_scenario", "parse_scenario", "parse_scenario_doc",
+           "build_system", "run_scenario", "RunInterrupted"]
 
 
 class ScenarioError(ValueError):
@@ -235,14 +236,7 @@ class SimulationSpec(_M):
     store: Union[Literal["full", "events"], Annotated[StrictInt, Field(ge=1)]] = "full"
     seeds: list[Annotated[StrictInt, Field(ge=0)]] = Field(default_factory=lambda: [0], min_length=1)
     max_norm: _Num = Field(1e8, gt=0)
-
-    @field_validator("seeds")
-    @classmethod
-    def _distinct(cls, v):
-        dup = sorted({x for x in v if v.count(x) > 1})
-        if dup:
-            raise ValueError(f"seed(s) {dup} given more than once (each seed is one run and one results file)")
-        return v
+    # a repeated seed is refused by nqcs.simulate.duplicate_seeds (the rule simulate_batch follows too)
 
 
 class Scenario(_M):
@@ -260,16 +254,27 @@ _TAGS = {"uniform", "none", "time", "paper-etm", "robot-arms-etm", "linear", "py
          "literal['full','events']", "constrained-int"}
 
 
+def _is_tag(part) -> bool:
+    """A union member's tag in a pydantic error location (``list[literal[...]]``, ``WeightedWSpec``), not a field."""
+    return isinstance(part, str) and (part in _TAGS or part.startswith(("function-", "literal[", "union["))
+                                      or "[" in part or part in _SPEC_NAMES)
+
+
 def _path(loc) -> str:
     out = ""
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif isinstance(part, str) and (part in _TAGS or part.startswith(("function-", "literal[", "union["))):
+        elif _is_tag(part):
             continue   # a union's tag, not a field
-        else:
-            out += ("." if out else "") + str(part)
+        else:                                  # a key TOML writes bare, else quoted as TOML would (" ame")
+            key = str(part)
+            key = key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else json.dumps(key)
+            out += ("." if out else "") + key
     return out or "(top level)"
+
+
+_SPEC_NAMES = {name for name, obj in list(globals().items()) if isinstance(obj, type) and issubclass(obj, BaseModel)}
 
 
 def _models(ann) -> list:
@@ -328,39 +333,6 @@ def _format_errors(err: ValidationError, root=None) -> list[str]:
     return out
 
 
-def _section_problems(doc) -> list[str]:
-    """Beside schema errors elsewhere: the cross-field problems of every section that is itself well formed.
-
-    A wrong horizon does not make a delay above its interval or an initial state of the wrong length
-    meaningless, so these are reported in the same pass (docs: one pass where later problems still mean
-    something). Sections that do not validate on their own are left to their schema errors.
-    """
-    out = []
-    if not isinstance(doc, dict):
-        return out
-    nets = doc.get("networks")
-    for i, n in enumerate(nets if isinstance(nets, list) else []):
-        t = n.get("timing") if isinstance(n, dict) else None
-        try:
-            out.extend(_check_timing(i, TimingSpec.model_validate(t)))
-        except (ValidationError, TypeError, ValueError):
-            pass
-    try:
-        sysd = doc.get("system")
-        if isinstance(sysd, dict) and sysd.get("kind") == "custom":
-            spec = CustomSystemSpec.model_validate(sysd)
-            plant = _plant_from(spec.plant, "system.plant", "plant")
-            ref = _plant_from(spec.reference, "system.reference", "reference") if spec.reference else plant
-            ini = InitialSpec.model_validate(doc.get("initial"))
-            for key, n in (("xp0", plant.n_states), ("xr0", ref.n_states)):
-                v = getattr(ini, key)
-                if len(v) != n:
-                    out.append(f"initial.{key} = {v!r}: has length {len(v)}, expected {n}")
-    except (ValidationError, ScenarioError, TypeError, ValueError):
-        pass
-    return out
-
-
 # -- semantic checks with paths ----------------------------------------------------------------
 def _check_timing(i, t: TimingSpec) -> list[str]:
     p = f"networks[{i}].timing"
@@ -390,8 +362,42 @@ def _check_timing(i, t: TimingSpec) -> list[str]:
 _BASE_DIR: contextvars.ContextVar = contextvars.ContextVar("nqcs_scenario_dir", default=None)
 
 
+def _sibling(base: Path, mod: str):
+    """Module ``mod`` (``name`` or ``package.sub``) from the scenario's folder ``base``, or ``None`` if it is not there.
+
+    It is loaded under a name made from its file's path (``nqcs_scenario_<hash>_<name>``), so that two scenarios
+    in different folders with a ``model.py`` each get their own, and loaded once per process per file.
+    """
+    import hashlib
+    import importlib.util
+    import sys
+
+    top, _, rest = mod.partition(".")
+    if not top.isidentifier():
+        return None
+    if (base / top / "__init__.py").is_file():
+        file, search = base / top / "__init__.py", [str(base / top)]
+    elif (base / f"{top}.py").is_file() and not rest:
+        file, search = base / f"{top}.py", None
+    else:
+        return None
+    name = f"nqcs_scenario_{hashlib.sha256(str(file.resolve()).encode()).hexdigest()[:12]}_{top}"
+    m = sys.modules.get(name)
+    if m is None:
+        spec = importlib.util.spec_from_file_location(name, file, submodule_search_locations=search)
+        m = importlib.util.module_from_spec(spec)
+        sys.modules[name] = m
+        try:
+            spec.loader.exec_module(m)
+        except BaseException:
+            del sys.modules[name]
+            raise
+    return importlib.import_module(f"{name}.{rest}") if rest else m
+
+
 def _import(ref: str, path: str):
-    """``module:function``, the module looked up next to the scenario file first, then on ``sys.path``."""
+    """``module:function``, the module looked up next to the scenario file first (keyed by that file's path, not
+    its name), then on ``sys.path``."""
     import sys
 
     if not isinstance(ref, str) or ":" not in ref:
@@ -399,13 +405,15 @@ def _import(ref: str, path: str):
     mod, _, fn = ref.partition(":")
     base = _BASE_DIR.get()
     added = base is not None and str(base) not in sys.path
-    if added:
+    if added:                                   # for the imports of a module next to the scenario
         sys.path.insert(0, str(base))
     try:
-        obj = getattr(importlib.import_module(mod), fn)
-    except (ImportError, AttributeError) as err:
+        m = _sibling(base, mod) if base is not None else None
+        obj = getattr(m if m is not None else importlib.import_module(mod), fn)
+    except Exception as err:  # noqa: BLE001 - a user module that fails to import (or raises) is a problem of the file
         where = f" (looked next to the scenario, in {base}, and on sys.path)" if base is not None else ""
-        raise ScenarioError("scenario", [f"{path} = {ref!r}: cannot import it ({err}){where}"]) from None
+        raise ScenarioError("scenario", [f"{path} = {ref!r}: cannot import it ({type(err).__name__}: {err}){where}"]
+                            ) from None
     finally:
         if added:
             sys.path.remove(str(base))
@@ -469,18 +477,40 @@ def _controller_from(spec, path, n_y):
 _ARM_SIGNAL = re.compile(r"^(?:yp|yr)(?:\[(\d+)\]|\.q(\d)\d)$|^(?:uc|uf)(?:\[(\d+)\]|\.u(\d))$")
 
 
-def _arm_of(i, n) -> int:
-    """The robot arm (0 or 1) whose signals network ``n`` carries; ScenarioError if not exactly one."""
+def _signal_arm(sig):
+    """The arm (0, 1, ...) of one signal reference of the robot arms, ``None`` if it does not name one."""
+    m = _ARM_SIGNAL.match(sig)
+    if m is None:
+        return None
+    y_idx, y_arm, u_idx, u_arm = m.groups()
+    return (int(y_idx) // 2 if y_idx is not None else int(y_arm) - 1 if y_arm is not None
+            else int(u_idx) if u_idx is not None else int(u_arm) - 1)
+
+
+def _arm_of(i, n, networks=()) -> int:
+    """The robot arm (0 or 1) whose signals network ``n`` carries; ScenarioError if not exactly one, or if another
+    of ``networks`` carries signals of that arm too (the example's derivation has one network per arm)."""
     arms = set()
     for nd in n.nodes:
         for sig in nd.signals:
-            m = _ARM_SIGNAL.match(sig)
-            if m is None:
+            a = _signal_arm(sig)
+            if a is None:
                 raise ScenarioError("scenario", [f"networks[{i}].trigger.kind = 'robot-arms-etm': cannot tell the arm "
                                                  f"of signal {sig!r} (use e.g. 'yp[0]', 'yp.q11', 'uc[1]', 'uc.u2')"])
-            y_idx, y_arm, u_idx, u_arm = m.groups()
-            arms.add(int(y_idx) // 2 if y_idx is not None else int(y_arm) - 1 if y_arm is not None
-                     else int(u_idx) if u_idx is not None else int(u_arm) - 1)
+            arms.add(a)
+    if len(arms) == 1 and arms <= {0, 1}:
+        arm = next(iter(arms))
+        for k, other in enumerate(networks):
+            if k == i or other is None:
+                continue
+            sigs = [s for nd in other.nodes for s in nd.signals]
+            # a whole channel ('yp') carries both arms
+            if any(_signal_arm(s) == arm or s in ("yp", "yr", "uc", "uf") for s in sigs):
+                raise ScenarioError("scenario", [
+                    f"networks[{i}].trigger.kind = 'robot-arms-etm': network '{n.name}' carries arm {arm + 1}, but "
+                    f"network '{other.name}' carries signals of arm {arm + 1} too; the example's ETM constants "
+                    "(Section V) are derived for one network per arm: put the arm's nodes on one network, or give "
+                    "a 'paper-etm' with your own constants"])
     if len(arms) != 1 or not arms <= {0, 1}:
         raise ScenarioError("scenario", [
             f"networks[{i}].trigger.kind = 'robot-arms-etm': the example's ETM constants belong to one arm, but "
@@ -489,8 +519,9 @@ def _arm_of(i, n) -> int:
     return arms.pop()
 
 
-def _arms_trigger(i, n, nodes, params):
-    """The example's ETM for the arm network ``n`` carries, from that network's own quantizers and zooms."""
+def _arms_trigger(i, n, nodes, params, networks=()):
+    """The example's ETM for the arm network ``n`` carries, from that network's own nodes (``ell_i``),
+    quantizers and zooms."""
     from .examples import robot_arms as ra
     from .triggers import PaperETM
 
@@ -498,126 +529,280 @@ def _arms_trigger(i, n, nodes, params):
     if t.omega is not None and t.W != "example-text":
         raise ScenarioError("scenario", [f"networks[{i}].trigger.omega = {t.omega!r}: omega weighs the errors of the "
                                          "example-text W only; remove it or set W = 'example-text'"])
-    arm = _arm_of(i, n)
+    arm = _arm_of(i, n, networks)
     q = [nd for nd in nodes if nd.quantizer is not None]
     n_max = max((nd.quantizer.constants(len(nd.signals))[1] for nd in q), default=0.0)
     om_max = max((nd.zoom.omega for nd in q), default=0.0)
     try:
         k_ = ra.etm_constants(n.protocol, t.rho_fraction, params, w_omega=t.omega, error_bound=n_max,
-                              zoom_omega=om_max)[arm]
+                              zoom_omega=om_max, ell=len(nodes))[arm]
     except ValueError as err:
         raise ScenarioError("scenario", [f"networks[{i}].trigger.omega: {err}"]) from None
     return PaperETM(gamma=k_["gamma0"], rho=k_["rho"], lambda_bar=k_["lambda_bar"], W=ra.example_w(t.W, k_["omega"]))
 
 
-def build_system(sc: Scenario):
-    """The :class:`~nqcs.NetworkedSystem` of a validated scenario (raises :class:`ScenarioError`)."""
+def _feedforward_from(spec, plant, n_r):
+    from .systems import System
+
+    if isinstance(spec, GainFeedforwardSpec):
+        K = np.atleast_2d(np.asarray(spec.K, dtype=float))
+        if K.shape != (plant.n_inputs, n_r):
+            raise ScenarioError("scenario", [f"system.feedforward.K: shape {K.shape}, expected "
+                                             f"({plant.n_inputs}, {n_r}) (u_f = K x_r)"])
+        try:
+            return System.static_gain(K, name="feedforward", **_names(spec))
+        except (ValueError, TypeError) as err:
+            raise ScenarioError("scenario", [f"system.feedforward: {err}"]) from None
+    out = _import(spec.output, "system.feedforward.output")
+    try:
+        return System(n_states=0, n_inputs=n_r, n_outputs=plant.n_inputs, output=out, params=_params(spec.params),
+                      name="feedforward", **_names(spec))
+    except (ValueError, TypeError) as err:
+        raise ScenarioError("scenario", [f"system.feedforward: {err}"]) from None
+
+
+def _system_parts(s) -> tuple[dict, list[str]]:
+    """Plant, reference, controller and feedforward of a system spec, each built on its own (a problem in one
+    does not hide another's). ``parts[k]`` is ``None`` where a part failed or depends on one that did;
+    ``parts["complete"]`` says whether every part is there."""
     from .examples import batch_reactor as br
     from .examples import robot_arms as ra
-    from .networks import Network, NetworkedSystem, Node
-    from .quantizers import UniformQuantizer, Zoom
     from .systems import System
-    from .timing import Constant, Trace, Uniform
-    from .triggers import NormW, PaperETM, TimeTriggered, WeightedW
 
-    s = sc.system
-    pre, skip = [], set()          # problems found before building: the network is skipped, the others built
-    for i, n in enumerate(sc.networks):
-        e = _check_timing(i, n.timing)
-        if n.tau0 > n.timing.interval_max:
-            e.append(f"networks[{i}].tau0 = {n.tau0!r}: must lie in [0, interval_max] = [0, "
-                     f"{n.timing.interval_max!r}]")
-        if isinstance(n.trigger, ArmsETMSpec) and not isinstance(s, RobotArmsSpec):
-            e.append(f"networks[{i}].trigger.kind = 'robot-arms-etm': only for system.kind = 'robot-arms'")
-        if e:
-            pre.extend(e)
-            skip.add(i)
     if isinstance(s, RobotArmsSpec):
         params = ra.Params(a=tuple(s.a), c=tuple(s.c), b=tuple(map(tuple, s.b)), uf_amplitude=s.uf_amplitude,
                            uf_frequency=s.uf_frequency)
-        plant, ctrl, ref, ff = ra.plant(params), ra.controller(params), None, ra.feedforward(params)
-    elif isinstance(s, BatchReactorSpec):
-        plant, ctrl, ref = br.plant(), br.controller(), None
-        ff = System.static_gain(np.zeros((2, 4)), name="no feedforward")
-    else:
-        plant = _plant_from(s.plant, "system.plant", "plant")
-        ref = _plant_from(s.reference, "system.reference", "reference") if s.reference is not None else None
-        ctrl = _controller_from(s.controller, "system.controller", plant.n_outputs)
-        n_r = (ref or plant).n_states
-        if s.feedforward is None:
-            ff = None
-        elif isinstance(s.feedforward, GainFeedforwardSpec):
-            K = np.atleast_2d(np.asarray(s.feedforward.K, dtype=float))
-            if K.shape != (plant.n_inputs, n_r):
-                raise ScenarioError("scenario", [f"system.feedforward.K: shape {K.shape}, expected "
-                                                 f"({plant.n_inputs}, {n_r}) (u_f = K x_r)"])
-            try:
-                ff = System.static_gain(K, name="feedforward", **_names(s.feedforward))
-            except (ValueError, TypeError) as err:
-                raise ScenarioError("scenario", [f"system.feedforward: {err}"]) from None
-        else:
-            ff = System(n_states=0, n_inputs=n_r, n_outputs=plant.n_inputs,
-                        output=_import(s.feedforward.output, "system.feedforward.output"),
-                        params=_params(s.feedforward.params), name="feedforward", **_names(s.feedforward))
-    nets, errs = [], list(pre)
-    first = {}
-    for i, n in enumerate(sc.networks):
-        if n.name in first:
-            errs.append(f"networks[{i}].name = {n.name!r}: already the name of networks[{first[n.name]}]")
-        first.setdefault(n.name, i)
-    for i, n in enumerate(sc.networks):
-        if i in skip:
-            continue
-        t = n.timing
+        return dict(plant=ra.plant(params), ref=None, ctrl=ra.controller(params), ff=ra.feedforward(params),
+                    params=params, ref_ok=True, ff_ok=True, complete=True), []
+    if isinstance(s, BatchReactorSpec):
+        return dict(plant=br.plant(), ref=None, ctrl=br.controller(), params=None, ref_ok=True, ff_ok=True,
+                    ff=System.static_gain(np.zeros((2, 4)), name="no feedforward"), complete=True), []
+    errs = []
+
+    def part(build):
         try:
-            if t.law == "constant":
-                law = Constant(period=t.interval, delay=t.delay)
-            elif t.law == "uniform":
-                law = Uniform()
-            else:
-                law = Trace(t.intervals, t.delays, repeat=t.repeat)
-            nodes = []
-            for k, nd in enumerate(n.nodes):
-                q = None if isinstance(nd.quantizer, NoQuantizerSpec) else \
-                    UniformQuantizer(error_bound=nd.quantizer.error_bound, range=nd.quantizer.range)
-                nodes.append(Node(nd.name, tuple(nd.signals), q, Zoom(mu0=nd.zoom.mu0, omega=nd.zoom.omega,
-                                                                      mu_min=nd.zoom.mu_min,
-                                                                      zoom_out=nd.zoom.zoom_out)))
-            if isinstance(n.trigger, TimeTriggerSpec):
-                trig = TimeTriggered()
-            elif isinstance(n.trigger, ETMSpec):
-                w = n.trigger.W
-                W = WeightedW(w.omega, tuple(w.channels)) if isinstance(w, WeightedWSpec) else NormW(tuple(w))
-                trig = PaperETM(gamma=n.trigger.gamma, rho=n.trigger.rho, lambda_bar=n.trigger.lambda_bar, W=W)
-            else:
-                trig = _arms_trigger(i, n, nodes, params)
-            nets.append(Network(n.name, nodes, T=t.interval_max, Delta=t.delay_max, eps=t.interval_min, timing=law,
-                                protocol=n.protocol, trigger=trig, tau0=n.tau0))
-        except ScenarioError as err:             # every network is checked: all problems in one pass
+            return build()
+        except ScenarioError as err:
             errs.extend(err.errors)
-        except (ValueError, TypeError) as err:
-            errs.append(f"networks[{i}]: {err}")
-    if errs:
-        raise ScenarioError("scenario", errs)
+            return None
+
+    plant = part(lambda: _plant_from(s.plant, "system.plant", "plant"))
+    ref = part(lambda: _plant_from(s.reference, "system.reference", "reference")) if s.reference is not None else None
+    ref_ok = s.reference is None or ref is not None
+    # the controller's input width and the feedforward's shape are the plant's: checked only with a plant
+    ctrl = part(lambda: _controller_from(s.controller, "system.controller", plant.n_outputs)) if plant else None
+    ff = None
+    if s.feedforward is not None and plant is not None and ref_ok:
+        ff = part(lambda: _feedforward_from(s.feedforward, plant, (ref or plant).n_states))
+    ff_ok = s.feedforward is None or ff is not None
+    complete = plant is not None and ref_ok and ctrl is not None and ff_ok
+    if complete:                                # how the parts fit together (NetworkedSystem's own rules)
+        from .networks import part_problems
+
+        more = [f"system: {m}" for m in part_problems(plant, ctrl, ref or plant, ff)]
+        errs.extend(more)
+        complete = not more
+    return dict(plant=plant, ref=ref, ctrl=ctrl, ff=ff, params=None, ref_ok=ref_ok, ff_ok=ff_ok,
+                complete=complete), errs
+
+
+def _network_checks(i, n: NetworkSpec, system_kind) -> list[str]:
+    """The problems of one network found without building anything (Assumption 2, tau0, the trigger's system)."""
+    e = _check_timing(i, n.timing)
+    if n.tau0 > n.timing.interval_max:
+        e.append(f"networks[{i}].tau0 = {n.tau0!r}: must lie in [0, interval_max] = [0, {n.timing.interval_max!r}]")
+    if isinstance(n.trigger, ArmsETMSpec) and system_kind is not None and system_kind != "robot-arms":
+        e.append(f"networks[{i}].trigger.kind = 'robot-arms-etm': only for system.kind = 'robot-arms'")
+    return e
+
+
+def _duplicate_names(names) -> list[str]:
+    """``networks[i].name`` for every network named like an earlier one (names that are strings)."""
+    errs, first = [], {}
+    for i, name in enumerate(names):
+        if not isinstance(name, str):
+            continue
+        if name in first:
+            errs.append(f"networks[{i}].name = {name!r}: already the name of networks[{first[name]}]")
+        first.setdefault(name, i)
+    return errs
+
+
+def _build_network(i, n: NetworkSpec, params, networks=()):
+    """The :class:`~nqcs.Network` of a spec whose own checks passed; raises ScenarioError."""
+    from .networks import Network, Node
+    from .quantizers import UniformQuantizer, Zoom
+    from .timing import Constant, Trace, Uniform
+    from .triggers import NormW, PaperETM, TimeTriggered, WeightedW
+
+    t = n.timing
     try:
-        return NetworkedSystem(plant=plant, controller=ctrl, networks=nets, reference=ref, feedforward=ff,
-                               name=sc.name)
+        if t.law == "constant":
+            law = Constant(period=t.interval, delay=t.delay)
+        elif t.law == "uniform":
+            law = Uniform()
+        else:
+            law = Trace(t.intervals, t.delays, repeat=t.repeat)
+        nodes = []
+        for nd in n.nodes:
+            q = None if isinstance(nd.quantizer, NoQuantizerSpec) else \
+                UniformQuantizer(error_bound=nd.quantizer.error_bound, range=nd.quantizer.range)
+            nodes.append(Node(nd.name, tuple(nd.signals), q, Zoom(mu0=nd.zoom.mu0, omega=nd.zoom.omega,
+                                                                  mu_min=nd.zoom.mu_min, zoom_out=nd.zoom.zoom_out)))
+        if isinstance(n.trigger, TimeTriggerSpec):
+            trig = TimeTriggered()
+        elif isinstance(n.trigger, ETMSpec):
+            w = n.trigger.W
+            W = WeightedW(w.omega, tuple(w.channels)) if isinstance(w, WeightedWSpec) else NormW(tuple(w))
+            trig = PaperETM(gamma=n.trigger.gamma, rho=n.trigger.rho, lambda_bar=n.trigger.lambda_bar, W=W)
+        else:
+            trig = _arms_trigger(i, n, nodes, params, networks)
+        return Network(n.name, nodes, T=t.interval_max, Delta=t.delay_max, eps=t.interval_min, timing=law,
+                       protocol=n.protocol, trigger=trig, tau0=n.tau0)
+    except (ValueError, TypeError) as err:
+        if isinstance(err, ScenarioError):
+            raise
+        raise ScenarioError("scenario", [f"networks[{i}]: {err}"]) from None
+
+
+def _signal_problems(parts, nodes) -> list[str]:
+    """Every node's signal references checked against the system's channels, and the partition (a signal on one
+    node only). ``nodes``: ``(path, signals)`` pairs. References to a channel whose part failed are skipped."""
+    from .networks import _REF, _resolve
+
+    plant = parts["plant"]
+    if plant is None:
+        return []
+    from .networks import default_feedforward
+
+    ff = parts["ff"] if parts["ff"] is not None else (
+        default_feedforward(parts["ref"] or plant, plant.n_inputs) if parts["ff_ok"] and parts["ref_ok"] else None)
+    names = {"yp": plant.output_names, "yr": (parts["ref"] or plant).output_names if parts["ref_ok"] else None,
+             "uf": ff.output_names if ff is not None else None,
+             "uc": parts["ctrl"].output_names if parts["ctrl"] is not None else None}
+    errs, owner = [], {}
+    for path, where, signals in nodes:
+        for ref in signals:
+            m = _REF.match(ref)
+            if m is not None and names[m.group(1)] is None:
+                continue                                   # that channel's part failed: reported there
+            try:
+                keys = _resolve(ref, where, {k: v or () for k, v in names.items()})
+            except ValueError as err:
+                errs.append(f"{path}: {err}")
+                continue
+            for key in keys:
+                if key in owner:
+                    errs.append(f"{path}: {where}: signal '{key[0]}[{key[1]}]' is already carried by {owner[key]} "
+                                "(nodes must partition the signals)")
+                owner.setdefault(key, where)
+    return errs
+
+
+def _node_signals(i, net_name, nodes) -> list:
+    """``(path, where, signals)`` of the nodes of network ``i`` (specs or raw tables) whose signals are a list of
+    strings; ``where`` names the network and node as :class:`~nqcs.NetworkedSystem` does."""
+    out = []
+    for k, nd in enumerate(nodes if isinstance(nodes, list) else []):
+        if isinstance(nd, NodeSpec):
+            sig, name = nd.signals, nd.name
+        elif isinstance(nd, dict):
+            sig, name = nd.get("signals"), nd.get("name")
+        else:
+            continue
+        if isinstance(sig, list) and sig and all(isinstance(x, str) for x in sig):
+            where = (f"network '{net_name}', node '{name}'" if isinstance(net_name, str) and isinstance(name, str)
+                     else f"networks[{i}].nodes[{k}]")
+            out.append((f"networks[{i}].nodes[{k}].signals", where, sig))
+    return out
+
+
+def _assemble(name, system_spec, system_kind, networks, raw_networks):
+    """Build what can be built and collect every problem: ``(NetworkedSystem or None, parts, errors)``.
+
+    ``networks``: a spec or ``None`` (it did not validate) per network; ``raw_networks``: the tables as written
+    (their names and signals are still checked where a spec is missing).
+    """
+    from .networks import NetworkedSystem
+
+    errs = []
+    for i, n in enumerate(networks):
+        if n is not None:
+            errs.extend(_network_checks(i, n, system_kind))
+        elif isinstance(raw_networks[i], dict):       # a network with schema errors: its timing may still be read
+            errs.extend(_raw_network_checks(i, raw_networks[i]))
+    errs.extend(_duplicate_names([n.name if n is not None else (r.get("name") if isinstance(r, dict) else None)
+                                  for n, r in zip(networks, raw_networks)]))
+    parts, perrs = _system_parts(system_spec) if system_spec is not None else (None, [])
+    errs.extend(perrs)
+    nets = []
+    for i, n in enumerate(networks):
+        if n is None or _network_checks(i, n, system_kind):
+            nets.append(None)
+            continue
+        if isinstance(n.trigger, ArmsETMSpec) and (parts is None or parts["params"] is None):
+            nets.append(None)                          # the arms' constants need a valid robot-arms system
+            continue
+        try:
+            nets.append(_build_network(i, n, parts["params"] if parts else None, networks))
+        except ScenarioError as err:
+            errs.extend(err.errors)
+            nets.append(None)
+    if parts is not None:
+        nodes = []
+        for i, (n, r) in enumerate(zip(networks, raw_networks)):
+            if n is not None:
+                nodes += _node_signals(i, n.name, n.nodes)
+            elif isinstance(r, dict):
+                nodes += _node_signals(i, r.get("name"), r.get("nodes"))
+        errs.extend(_signal_problems(parts, nodes))
+    if errs or parts is None or not parts["complete"] or any(n is None for n in nets):
+        return None, parts, errs
+    try:
+        return NetworkedSystem(plant=parts["plant"], controller=parts["ctrl"], networks=nets, reference=parts["ref"],
+                               feedforward=parts["ff"], name=name), parts, []
     except (ValueError, TypeError) as err:
         msg = str(err)
         m = re.match(r"network '([^']+)', node '([^']+)'", msg)
         if m:
-            i = [n.name for n in sc.networks].index(m.group(1))
-            k = [nd.name for nd in sc.networks[i].nodes].index(m.group(2))
-            raise ScenarioError("scenario", [f"networks[{i}].nodes[{k}].signals: {msg}"]) from None
-        raise ScenarioError("scenario", [f"system: {msg}"]) from None
+            i = [n.name for n in networks].index(m.group(1))
+            k = [nd.name for nd in networks[i].nodes].index(m.group(2))
+            return None, parts, [f"networks[{i}].nodes[{k}].signals: {msg}"]
+        return None, parts, [f"system: {msg}"]
 
 
-def _check_initial(sc: Scenario, system) -> list[str]:
+def _raw_network_checks(i, raw: dict) -> list[str]:
+    """A network table with schema errors elsewhere: its timing and tau0, where those validate on their own."""
+    try:
+        t = TimingSpec.model_validate(raw.get("timing"))
+    except (ValidationError, TypeError, ValueError):
+        return []
+    errs = _check_timing(i, t)
+    tau0 = raw.get("tau0", 0.0)
+    if isinstance(tau0, (int, float)) and not isinstance(tau0, bool) and 0 <= tau0 and tau0 > t.interval_max:
+        errs.append(f"networks[{i}].tau0 = {tau0!r}: must lie in [0, interval_max] = [0, {t.interval_max!r}]")
+    return errs
+
+
+def build_system(sc: Scenario):
+    """The :class:`~nqcs.NetworkedSystem` of a validated scenario (raises :class:`ScenarioError` listing every
+    problem)."""
+    system, _, errs = _assemble(sc.name, sc.system, sc.system.kind, list(sc.networks), [None] * len(sc.networks))
+    if errs:
+        raise ScenarioError("scenario", errs)
+    return system
+
+
+def _check_initial(ini: InitialSpec, parts) -> list[str]:
+    """The initial states against the dimensions of the parts that were built."""
     errs = []
-    dims = {"xp0": system.plant.n_states, "xr0": system.reference.n_states, "xc0": system.controller.n_states}
+    dims = {"xp0": parts["plant"].n_states if parts["plant"] is not None else None,
+            "xr0": (parts["ref"] or parts["plant"]).n_states if parts["plant"] is not None and parts["ref_ok"]
+            else None,
+            "xc0": parts["ctrl"].n_states if parts["ctrl"] is not None else None}
     for key, n in dims.items():
-        v = getattr(sc.initial, key)
-        if v is None and n == 0:
+        v = getattr(ini, key)
+        if n is None or (v is None and n == 0):
             continue
         if v is None:
             errs.append(f"initial.{key}: required, missing (length {n})")
@@ -629,40 +814,60 @@ def _check_initial(sc: Scenario, system) -> list[str]:
 
 
 _OPTION_PATHS = {"t_final": "simulation.horizon", "max_step": "simulation.max_step",
-                 "max_norm": "simulation.max_norm", "store": "simulation.store", "engine": "simulation.engine"}
+                 "max_norm": "simulation.max_norm", "store": "simulation.store", "engine": "simulation.engine",
+                 "seeds": "simulation.seeds"}
 
 
-def _check_run(sc: Scenario, system) -> list[str]:
-    """What ``simulate`` would refuse, found now: its one definition of the options, and the memory a run needs."""
-    from .compile import compile_model
-    from .simulate import _available_memory, _store_every, check_options, memory_estimate
+def _check_options(sim: dict) -> list[str]:
+    """What ``simulate`` would refuse of the options that validated (``sim``: field -> value): its one definition."""
+    from .simulate import check_options
 
-    sim = sc.simulation
+    given = {"t_final": sim.get("horizon", 1.0), "max_step": sim.get("max_step", 1e-3),
+             "max_norm": sim.get("max_norm", 1e8), "store": sim.get("store", "full"),
+             "engine": sim.get("engine", "auto"),
+             "seeds": list(sim.get("seeds", ()))}
+    have = {"t_final": "horizon" in sim, "max_step": "max_step" in sim, "max_norm": "max_norm" in sim,
+            "store": "store" in sim, "engine": "engine" in sim}
     errs = []
-    for name, msg in check_options(t_final=sim.horizon, max_step=sim.max_step, max_norm=sim.max_norm, store=sim.store,
-                                   engine=sim.engine, seeds=list(sim.seeds)):
+    for name, msg in check_options(**given):
+        if not have.get(name, True):
+            continue
         path = _OPTION_PATHS.get(name) or ("simulation." + name if name.startswith("seeds[") else name)
         errs.append(f"{path}: {msg.replace('t_final=', 'horizon=')}")
-    for i, n in enumerate(sc.networks):
+    return errs
+
+
+def _check_traces(networks, horizon) -> list[str]:
+    errs = []
+    for i, n in enumerate(networks):
+        if n is None:
+            continue
         t = n.timing
         if t.law == "trace" and not t.repeat and t.intervals:
             last = max(t.intervals[0] - n.tau0, 0.0) + sum(t.intervals[1:])
-            if last < sim.horizon:
+            if last < horizon:
                 errs.append(f"networks[{i}].timing.intervals: the trace ends at t = {last!r}, before horizon = "
-                            f"{sim.horizon!r}; give a longer trace or repeat = true")
-    if not errs and system is not None:
-        try:
-            model = compile_model(system)       # calls the user's functions once: a wrong shape shows here
-        except Exception as err:  # noqa: BLE001 - whatever a user function raises is a problem of the file
-            return [f"system: {type(err).__name__}: {err}"]
-        est = memory_estimate(model, sim.horizon, _store_every(sim.store),
-                              "reference" if sim.engine == "reference" else "fast")
-        avail = 0.8 * _available_memory()
-        if est["bytes"] > avail:
-            errs.append(f"simulation: a run needs about {est['bytes'] / 2 ** 30:.3g} GiB ({est['samples']:.4g} sampling "
-                        f"instants over horizon = {sim.horizon!r}), more than the {avail / 2 ** 30:.3g} GiB available; "
-                        "shorten the horizon, enlarge the smallest interval, or set store = 'events'")
+                            f"{horizon!r}; give a longer trace or repeat = true")
     return errs
+
+
+def _check_memory(sim: SimulationSpec, system) -> list[str]:
+    """The run, tried in outline: the user's functions called once (a wrong shape shows here) and the memory."""
+    from .compile import compile_model
+    from .simulate import _available_memory, _store_every, memory_estimate
+
+    try:
+        model = compile_model(system)
+    except Exception as err:  # noqa: BLE001 - whatever a user function raises is a problem of the file
+        return [f"system: {type(err).__name__}: {err}"]
+    est = memory_estimate(model, sim.horizon, _store_every(sim.store),
+                          "reference" if sim.engine == "reference" else "fast")
+    avail = 0.8 * _available_memory()
+    if est["bytes"] > avail:
+        return [f"simulation: a run needs about {est['bytes'] / 2 ** 30:.3g} GiB ({est['samples']:.4g} sampling "
+                f"instants over horizon = {sim.horizon!r}), more than the {avail / 2 ** 30:.3g} GiB available; "
+                "shorten the horizon, enlarge the smallest interval, or set store = 'events'"]
+    return []
 
 
 def parse_scenario(text: str, source: str = "scenario", base_dir=None):
@@ -677,7 +882,26 @@ def parse_scenario(text: str, source: str = "scenario", base_dir=None):
         _BASE_DIR.reset(token)
 
 
+def _valid(model, value):
+    """``model`` (a pydantic model or a type) validated from ``value``, or ``None``."""
+    from pydantic import TypeAdapter
+
+    try:
+        if isinstance(model, type) and issubclass(model, BaseModel):
+            return model.model_validate(value)
+        return TypeAdapter(model).validate_python(value)
+    except (ValidationError, TypeError, ValueError):
+        return None
+
+
 def _parse(text, source):
+    """Every problem of the file in one pass: schema errors, then each check whose inputs are valid.
+
+    A section (the system, each network, the initial states, each simulation option) that validates is
+    checked even where another does not: a wrong horizon does not make a delay above its interval, a
+    controller of the wrong shape or an unknown signal meaningless. Only what depends on a failed part
+    (the initial state's length on a plant that could not be built) is left out.
+    """
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
@@ -689,9 +913,9 @@ def parse_scenario_doc(doc: dict, source: str = "scenario", base_dir=None, *, ru
     """Validate a scenario already read into a dict (TOML's tables); as :func:`parse_scenario`.
 
     Used by :mod:`nqcs.studies`, which changes fields of a base scenario before validating each point.
-    ``run_checks=False`` leaves out what :func:`simulate` checks again when it runs (the initial states,
-    the run options, the memory a run needs, a first call of the user's functions): a study's worker
-    builds a point that its plan has validated in full.
+    ``run_checks=False`` leaves out the run tried in outline (the model compiled, the user's functions
+    called once, the memory a run needs), which :func:`simulate` checks again when it runs: a study's
+    worker builds a point that its plan has validated in full.
     """
     token = _BASE_DIR.set(None if base_dir is None else Path(base_dir).resolve())
     try:
@@ -703,15 +927,34 @@ def parse_scenario_doc(doc: dict, source: str = "scenario", base_dir=None, *, ru
 def _parse_doc(doc, source, run_checks=True):
     try:
         sc = Scenario.model_validate(doc)
+        schema, bad = [], set()
     except ValidationError as err:
-        errs = _format_errors(err)
-        raise ScenarioError(source, errs + [e for e in _section_problems(doc) if e not in errs]) from None
-    try:
-        system = build_system(sc)
-    except ScenarioError as err:
-        # the run options do not depend on the system: report them in the same pass
-        raise ScenarioError(source, err.errors + _check_run(sc, None)) from None
-    errs = _check_initial(sc, system) + _check_run(sc, system) if run_checks else []
+        sc, schema = None, _format_errors(err)
+        bad = {tuple(e["loc"][:2]) for e in err.errors(include_url=False)}
+    if sc is not None:
+        system_spec, initial, sim_spec = sc.system, sc.initial, sc.simulation
+        networks, raw_nets, name = list(sc.networks), [None] * len(sc.networks), sc.name
+    else:
+        system_spec = _valid(SystemSpec, doc.get("system"))
+        initial = _valid(InitialSpec, doc.get("initial"))
+        sim_spec = _valid(SimulationSpec, doc.get("simulation"))
+        raw_nets = doc.get("networks") if isinstance(doc.get("networks"), list) else []
+        networks = [_valid(NetworkSpec, n) for n in raw_nets]
+        name = doc.get("name") if isinstance(doc.get("name"), str) else "scenario"
+    kind = doc.get("system", {}).get("kind") if isinstance(doc.get("system"), dict) else None
+    system, parts, errs = _assemble(name, system_spec, kind if isinstance(kind, str) else None, networks, raw_nets)
+    if initial is not None and parts is not None:
+        errs += _check_initial(initial, parts)
+    raw_sim = doc.get("simulation") if isinstance(doc.get("simulation"), dict) else {}
+    sim = sim_spec.model_dump() if sim_spec is not None else {
+        k: v for k, v in raw_sim.items() if k in SimulationSpec.model_fields and ("simulation", k) not in bad}
+    opt_errs = _check_options(sim)
+    errs += opt_errs
+    if "horizon" in sim and not any(e.startswith("simulation.horizon") for e in opt_errs):
+        errs += _check_traces(networks, sim["horizon"])
+    errs = schema + [e for e in errs if e not in schema]
+    if not errs and system is not None and run_checks:
+        errs = _check_memory(sc.simulation, system)
     if errs:
         raise ScenarioError(source, errs)
     return sc, system
@@ -719,6 +962,16 @@ def _parse_doc(doc, source, run_checks=True):
 
 def load_scenario(path):
     """Read and validate a scenario file; return ``(Scenario, NetworkedSystem)``."""
+    sc, system, _ = read_scenario(path)
+    return sc, system
+
+
+def read_scenario(path):
+    """Read and validate a scenario file once; return ``(Scenario, NetworkedSystem, text)``.
+
+    The text is what :func:`run_scenario` copies into the run folder: with it in memory, the
+    file itself may be the folder's own ``scenario.toml`` (a run redone in place).
+    """
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -729,7 +982,8 @@ def load_scenario(path):
     except UnicodeDecodeError as err:
         raise ScenarioError(str(path), [f"not a text file in UTF-8 (a TOML scenario must be): byte {err.start} is "
                                         f"{data[err.start:err.start + 1]!r}"]) from None
-    return parse_scenario(text, str(path), base_dir=path.parent)
+    sc, system = parse_scenario(text, str(path), base_dir=path.parent)
+    return sc, system, text
 
 
 def _versions() -> dict:
@@ -762,27 +1016,47 @@ def default_out(sc) -> Path:
     return Path("out") / safe_folder_name(sc.name)
 
 
-def prepare_out(out, overwrite: bool = False) -> Path:
-    """Check (and, with ``overwrite``, clear what a run owns in) the output folder; raise :class:`OutputError`."""
-    out = Path(out)
+def _entry(p: Path) -> Path:
+    """``p`` as one directory entry: its folder resolved, its own name kept (a link is not followed)."""
+    p = Path(p)
+    return Path(p.parent).resolve() / p.name
+
+
+def _plan_out(out: Path, overwrite: bool, keep=None) -> list[Path]:
+    """The checks of :func:`prepare_out`, with no side effect; returns the files a run would replace."""
     if out.exists() and not out.is_dir():
         raise OutputError(f"--out {out}: is a file, not a folder")
-    if out.is_dir():
-        owned = ([out / f for f in RUN_FILES] + sorted((out / "results").glob("seed_*.npz"))
-                 + sorted(out.glob(".*.part")) + sorted((out / "results").glob(".*.part")))   # left by a killed run
-        present = [f for f in owned if f.exists()]
+    if not out.is_dir():
+        return []
+    owned = ([out / f for f in RUN_FILES] + sorted((out / "results").glob("seed_*.npz"))
+             + sorted(out.glob(".*.part")) + sorted((out / "results").glob(".*.part")))   # left by a killed run
+    present = [f for f in owned if f.exists() or f.is_symlink()]
+    for f in present:
+        if f.is_dir():
+            raise OutputError(f"--out {out}: {f.relative_to(out)} is a folder where the run writes a file; "
+                              "remove it or choose another folder")
+    others = [f for f in out.iterdir() if f not in owned and f.name != "results"]
+    if not (present or others):
+        return []
+    if not overwrite:
+        raise OutputError(f"--out {out}: the folder is not empty ({len(present) + len(others)} entries, e.g. "
+                          f"{(present + others)[0].name}); pass --overwrite to replace a previous run's "
+                          "files, or choose another folder")
+    if keep is not None:
+        inputs = {_entry(keep)}
         for f in present:
-            if f.is_dir():
-                raise OutputError(f"--out {out}: {f.relative_to(out)} is a folder where the run writes a file; "
-                                  "remove it or choose another folder")
-        others = [f for f in out.iterdir() if f not in owned and f.name != "results"]
-        if present or others:
-            if not overwrite:
-                raise OutputError(f"--out {out}: the folder is not empty ({len(present) + len(others)} entries, e.g. "
-                                  f"{(present + others)[0].name}); pass --overwrite to replace a previous run's "
-                                  "files, or choose another folder")
-            for f in present:
-                f.unlink()
+            if _entry(f) in inputs and f.name != "scenario.toml":
+                raise OutputError(f"--out {out}: the scenario file {keep} is the run folder's {f.relative_to(out)}, "
+                                  "which the run replaces; copy it out of the folder first")
+    return present
+
+
+def _clear_out(out: Path, present, keep=None) -> None:
+    """Remove a previous run's files (never the input file ``keep``), create ``results/``, check it is writable."""
+    spared = {_entry(keep)} if keep is not None else set()
+    for f in present:
+        if _entry(f) not in spared:         # the input scenario.toml is replaced by its own text, not deleted
+            f.unlink()
     try:
         (out / "results").mkdir(parents=True, exist_ok=True)
         probe = out / ".nqcs-write-test"
@@ -790,47 +1064,81 @@ def prepare_out(out, overwrite: bool = False) -> Path:
         probe.unlink()
     except OSError as err:
         raise OutputError(f"--out {out}: cannot write there ({err.strerror})") from None
+
+
+def prepare_out(out, overwrite: bool = False, *, keep=None) -> Path:
+    """Check (and, with ``overwrite``, clear what a run owns in) the output folder; raise :class:`OutputError`.
+
+    ``keep``: the input scenario file; it is never deleted (where it is the folder's own
+    ``scenario.toml``, the run writes its text back; any other file of the run is refused).
+    """
+    out = Path(out)
+    _clear_out(out, _plan_out(out, overwrite, keep), keep)
     return out
 
 
-def run_scenario(path, out, *, progress=None, echo=None, overwrite: bool = False) -> dict:
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`run_scenario`; ``out`` is the folder, ``written`` whether it was touched (its
+    ``summary.json`` then says ``state = "interrupted"``), ``seeds_done`` the seeds whose results it holds."""
+
+    def __init__(self, out, written: bool, seeds_done):
+        super().__init__()
+        self.out, self.written, self.seeds_done = Path(out), written, list(seeds_done)
+
+
+def run_scenario(path, out, *, progress=None, echo=None, overwrite: bool = False, loaded=None) -> dict:
     """Simulate a scenario file (every seed) and write the run folder; returns the summary.
 
     The folder holds ``scenario.toml`` (the file as given), ``resolved.json`` (every parameter,
     defaults included), ``meta.json`` (versions, seeds, engine), ``results/seed_<k>.npz``,
     ``summary.json`` and ``report.html``. ``progress(k, t)`` is called with the seed index and
-    the simulated time. Every file is written atomically; ``summary.json`` says ``"complete":
-    true`` only once every seed ran, and an interrupted run (Ctrl-C) leaves ``"complete": false``
-    with the seeds that finished. A folder with files in it is refused unless ``overwrite``.
+    the simulated time. Every file is written atomically; ``summary.json`` is written first, the
+    moment the folder is prepared, and says ``"complete": true`` only once every seed ran: an
+    interrupted run (Ctrl-C, raised as :class:`RunInterrupted`) leaves
+    ``"state": "interrupted"`` with the seeds that finished, a failed one ``"state": "failed"`` and
+    the error. A folder with files in it is refused unless ``overwrite``; the input file is never
+    deleted (``nqcs run o/scenario.toml --out o --overwrite`` redoes a run in place).
+    ``loaded``: what :func:`read_scenario` returned for ``path``, so that the file is read once.
     """
     from .fileio import write_json, write_text
     from .report import write_report
     from .simulate import simulate
 
-    path = Path(path)
-    sc, system = load_scenario(path)              # raises before anything is written
-    text = path.read_bytes().decode("utf-8")
-    out = prepare_out(out, overwrite)
-    write_text(out / "scenario.toml", text)
-    write_json(out / "resolved.json", sc.model_dump(mode="json"), default=str)
+    path, out = Path(path), Path(out)
+    sc, system, text = loaded if loaded is not None else read_scenario(path)   # raises before anything is written
+    present = _plan_out(out, overwrite, keep=path)                             # so does this
     sim = sc.simulation
     runs = []
-    meta = {"scenario": sc.name, "source": str(path), "seeds": list(sim.seeds), "versions": _versions(),
-            "engines": []}
+    meta = {"scenario": sc.name, "source": str(path), "seeds": list(sim.seeds), "engines": []}
 
-    def finish(state):
+    def finish(state, error=None):
         meta["engines"] = sorted({r["engine"] for r in runs})
         meta["engine_info"] = {str(r["seed"]): r.get("engine_info") for r in runs}
         meta["state"] = state
-        write_json(out / "meta.json", meta)
         summary = {"scenario": sc.name, "runs": runs, "complete": state == "complete", "state": state,
                    "seeds_done": [r["seed"] for r in runs],
                    "success": state == "complete" and all(r["status"] == "success" for r in runs)}
-        write_json(out / "summary.json", summary, default=float)
+        if error is not None:
+            summary["error"] = meta["error"] = error
+        write_json(out / "summary.json", summary, default=float)     # first: the folder says what it holds
+        write_json(out / "meta.json", meta)
         return summary
 
-    finish("running")
+    def mark(state, error=None):
+        try:
+            finish(state, error)
+        except OSError:                    # a folder that cannot take it: the original error is what matters
+            pass
+
+    touched = False
     try:
+        touched = True
+        _clear_out(out, present, keep=path)
+        finish("running")
+        write_text(out / "scenario.toml", text)
+        write_json(out / "resolved.json", sc.model_dump(mode="json"), default=str)
+        meta["versions"] = _versions()
+        finish("running")
         for k, seed in enumerate(sim.seeds):
             cb = (lambda t, k=k: progress(k, t)) if progress else None
             res = simulate(system, sim.horizon, xp0=sc.initial.xp0, xr0=sc.initial.xr0, xc0=sc.initial.xc0,
@@ -848,10 +1156,14 @@ def run_scenario(path, out, *, progress=None, echo=None, overwrite: bool = False
                 echo(s)
         summary = finish("complete")
         write_report(out)
+    except OutputError:
+        raise                                     # the folder could not be prepared: nothing written
     except KeyboardInterrupt:
-        finish("interrupted")
-        raise
-    except Exception:
-        finish("failed")
+        if touched and out.is_dir():              # from its first change on, the folder says it was interrupted
+            mark("interrupted")
+        raise RunInterrupted(out, (out / "summary.json").is_file() if touched else False,
+                             [r["seed"] for r in runs]) from None
+    except Exception as err:
+        mark("failed", f"{type(err).__name__}: {err}")
         raise
     return summary

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import functools
+import math
 from importlib.metadata import PackageNotFoundError, version
 
 import numpy as np
@@ -16,7 +17,7 @@ from .timing import schedule
 __all__ = ["simulate", "simulate_prepared", "memory_estimate", "check_options", "check_seed", "METHODS", "ENGINES",
            "FallbackWarning"]
 
-METHODS = ("rk4", "dop853")
+METHODS = ("rk4", "rk45", "dop853")
 ENGINES = ("auto", "fast", "reference")
 
 
@@ -49,12 +50,36 @@ def check_seed(seed, name: str = "seed"):
     return int(seed)
 
 
+def duplicate_seeds(seeds, run_keys=None) -> str | None:
+    """The one rule for repeated seeds, shared by scenario files and :func:`nqcs.simulate_batch`.
+
+    A seed given twice to runs that are otherwise the same is the same run twice: refused (the message
+    says which). ``run_keys``: one hashable key per run for everything else that run gets (parameters,
+    initial states); ``None``: the runs differ by their seed only, as a scenario file's do (each seed
+    there is one run and one results file). A batch may repeat a seed over different parameters.
+    """
+    keys = [None] * len(seeds) if run_keys is None else list(run_keys)
+    seen, dup = set(), set()
+    for sd, key in zip(seeds, keys):
+        if isinstance(sd, np.random.SeedSequence) or sd is None:
+            continue
+        k = (int(sd), key)
+        if k in seen:
+            dup.add(int(sd))
+        seen.add(k)
+    if not dup:
+        return None
+    return (f"seed(s) {sorted(dup)} given more than once to runs that differ in nothing else: the same run twice "
+            "(each seed is one run" + (" and one results file)" if run_keys is None else ")"))
+
+
 def check_options(*, t_final, max_step=1e-3, max_norm=1e8, store="full", engine="auto", method="rk4",
-                  rtol=1e-10, atol=1e-12, seeds=()) -> list[tuple[str, str]]:
+                  rtol=1e-10, atol=1e-12, seeds=(), run_keys=None) -> list[tuple[str, str]]:
     """Every problem with a run's options, as ``(option, message)`` pairs; empty when all are fine.
 
     The one definition shared by :func:`simulate`, :func:`nqcs.simulate_batch` and scenario
-    files (``nqcs validate`` accepts exactly what ``nqcs run`` can run).
+    files (``nqcs validate`` accepts exactly what ``nqcs run`` can run); repeated seeds by
+    :func:`duplicate_seeds` (``run_keys`` as there).
     """
     out = []
 
@@ -65,7 +90,8 @@ def check_options(*, t_final, max_step=1e-3, max_norm=1e8, store="full", engine=
             out.append((name, str(err).replace("simulate: ", "")))
 
     check("t_final", check_positive, "simulate", "t_final", t_final)
-    check("max_step", check_positive, "simulate", "max_step", max_step)
+    if max_step is not None:         # None: the method's default (default_max_step)
+        check("max_step", check_positive, "simulate", "max_step", max_step, allow_inf=method != "rk4")
     check("max_norm", check_positive, "simulate", "max_norm", max_norm, allow_inf=True)
     check("rtol", check_positive, "simulate", "rtol", rtol)
     check("atol", check_positive, "simulate", "atol", atol)
@@ -74,9 +100,19 @@ def check_options(*, t_final, max_step=1e-3, max_norm=1e8, store="full", engine=
         out.append(("engine", f"unknown engine {engine!r}; valid: {list(ENGINES)}"))
     if method not in METHODS:
         out.append(("method", f"unknown method {method!r}; valid: {list(METHODS)}"))
+    n_bad = len(out)
     for k, sd in enumerate(seeds):
         check(f"seeds[{k}]", check_seed, sd, f"seeds[{k}]")
+    if len(out) == n_bad:                       # every seed valid: now whether one repeats a run
+        dup = duplicate_seeds(list(seeds), run_keys)
+        if dup:
+            out.append(("seeds", dup))
     return out
+
+
+def default_max_step(method) -> float:
+    """``max_step`` when none is given: ``1e-3`` for RK4's equal steps, unbounded for the adaptive methods."""
+    return 1e-3 if method == "rk4" else math.inf
 
 
 def _raise_options(problems):
@@ -107,7 +143,7 @@ def _package_version():
 
 
 def simulate(system: NetworkedSystem, t_final: float, *, xp0, xr0, xc0=None, zhat0="exact", seed=None,
-             method: str = "rk4", max_step: float = 1e-3, rtol: float = 1e-10, atol: float = 1e-12,
+             method: str = "rk4", max_step: float | None = None, rtol: float = 1e-10, atol: float = 1e-12,
              max_norm: float = 1e8, progress=None, engine: str = "auto", store="full") -> SimulationResult:
     """Simulate the hybrid model (13) of ``system`` on ``[0, t_final]``.
 
@@ -127,10 +163,18 @@ def simulate(system: NetworkedSystem, t_final: float, *, xp0, xr0, xc0=None, zha
         Seeds the random timing laws; one child ``SeedSequence`` per network
         (``SeedSequence.spawn``). ``None`` draws fresh entropy, which is
         recorded in ``result.meta["seed_entropy"]`` so the run can be redone.
-    method : {"rk4", "dop853"}
-        Flow integrator: fixed-step classic Runge-Kutta with at most
-        ``max_step`` per step, every flow split into equal steps ending on
-        the event time; or SciPy's adaptive DOP853 with ``rtol``/``atol``.
+    method : {"rk4", "rk45", "dop853"}
+        Flow integrator, every flow ending exactly at the next event time:
+        ``"rk4"`` fixed-step classic Runge-Kutta, each flow split into equal
+        steps of at most ``max_step``; ``"rk45"`` Dormand-Prince 5(4) with
+        error control (``rtol``/``atol``, steps of at most ``max_step``, the
+        step size carried across events), in both engines; ``"dop853"``
+        SciPy's DOP853 restarted at every event (reference engine only).
+    max_step : float, optional
+        Default ``1e-3`` for ``"rk4"``, unbounded for the adaptive methods.
+    rtol, atol : float
+        Tolerances of ``"rk45"`` and ``"dop853"`` (the error of a step is
+        measured against ``atol + rtol * |x|``, componentwise, RMS norm).
     max_norm : float
         The run stops with ``status == "diverged"`` when a state component
         is not finite or its magnitude exceeds this bound.
@@ -159,6 +203,7 @@ def simulate(system: NetworkedSystem, t_final: float, *, xp0, xr0, xc0=None, zha
     _raise_options(check_options(t_final=t_final, max_step=max_step, max_norm=max_norm, store=store, engine=engine,
                                  method=method, rtol=rtol, atol=atol))
     seed = check_seed(seed)
+    max_step = default_max_step(method) if max_step is None else max_step
     t_final, max_step, max_norm = float(t_final), float(max_step), float(max_norm)
     rtol, atol = float(rtol), float(atol)
     store_every = _store_every(store)
@@ -203,28 +248,45 @@ def _available_memory() -> float:
         return float("inf")
 
 
-#: Bytes per sampling instant besides the stored points: the schedule (instants, delays, arrivals),
-#: and two events (sampling and arrival) of the log, each with its eight fields.
-_BYTES_PER_SAMPLE = 3 * 8 + 2 * (6 * 8 + 2)
+#: Bytes per sampling instant besides the stored points: the schedule (instants, delays, arrivals) and the two
+#: events (sampling, arrival) of the log. Measured as the peak resident memory of runs with 8,000 to 200,000
+#: instants (docs/engine.md, "Memory"): about 135 B in the compiled engine (compact arrays), about 490 B in the
+#: reference engine (each event a Python tuple, then the arrays made from them); the constants add a margin.
+_BYTES_PER_SAMPLE = {"fast": 160, "reference": 560}
+
+
+def _point_bytes(model, engine: str) -> int:
+    """Bytes per stored point of the hybrid time domain, at the peak of a run (measured, with a margin).
+
+    The compiled engine writes compact rows of ``8 (2 + n_x + 4 n_z + n_mu + 3 N)`` bytes; the result
+    then copies the states (``x_p, x_r, x_c``) and its diagnostics take temporaries of that size
+    (measured: ``row + 16 n_x + 16``; ``row + 24 n_x + 32`` is used). The reference engine keeps each
+    point as a tuple of small arrays (about 1.3 kB of Python objects besides the numbers) until they
+    are stacked into the same rows (measured: 1.9 kB for 4 states, 2.2 kB for 24; ``1300 + 2 row +
+    16 n_x`` is used).
+    """
+    row = 8 * (2 + model.n_x + 4 * model.n_z + model.n_mu + 3 * len(model.nets))
+    if engine == "reference":
+        return 1300 + 2 * row + 16 * model.n_x
+    return row + 24 * model.n_x + 32
 
 
 def memory_estimate(model, t_final: float, store_every: int, engine: str = "fast") -> dict:
     """The memory a run will need, estimated before it starts (bytes; see :func:`simulate`'s ``store``).
 
-    Counts at most ``max_samples`` sampling instants per network (the smallest
-    interval its timing law may draw), two events each, and the stored points:
-    four per sampling instant with ``store="full"`` (a flow and a jump point per
-    event), every ``k``-th with ``store=k``, two with ``"events"``. The
-    reference engine keeps its points as Python objects, about three times the
-    compact rows of the compiled engine.
+    Counts at most ``max_samples`` sampling instants per network (a bound from the timing law), two events
+    each (:data:`_BYTES_PER_SAMPLE`), and the stored points (:func:`_point_bytes`): at most four per sampling
+    instant with ``store="full"`` (a flow and a jump point per event), every ``k``-th with ``store=k``, two
+    with ``"events"``. ``engine``: ``"fast"`` or ``"reference"``, whose Python objects take about four
+    times the memory per event and five to six times per stored point.
     """
+    engine = "reference" if engine == "reference" else "fast"
     n = sum(spec.network.timing.max_samples(spec.network.bounds, t_final, spec.network.tau0) for spec in model.nets)
-    row = 8 * (2 + model.n_x + 4 * model.n_z + model.n_mu + 3 * len(model.nets))
+    point = _point_bytes(model, engine)
     rows = 2.0 if store_every == 0 else (4.0 * n + 3) / store_every + 3
-    factor = 3.0 if engine == "reference" else 1.0
-    total = n * _BYTES_PER_SAMPLE + factor * rows * row
-    return {"samples": n, "rows": rows, "row_bytes": row, "bytes": total,
-            "bytes_events_only": n * _BYTES_PER_SAMPLE + factor * 2 * row}
+    per_sample = _BYTES_PER_SAMPLE[engine]
+    return {"samples": n, "rows": rows, "row_bytes": point, "bytes": n * per_sample + rows * point,
+            "bytes_events_only": n * per_sample + 2 * point}
 
 
 def _check_memory(model, t_final, store_every, engine):
@@ -293,6 +355,9 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
     if ekey not in memo:
         memo[ekey] = _choose_engine(engine, method, model)
     used, prepared, reason, prep_s = memo[ekey]
+    if used == "reference" and engine != "reference" and ("memory", t_final, store_every, "reference") not in memo:
+        _check_memory(model, t_final, store_every, "reference")   # a fallback keeps Python objects: more memory
+        memo[("memory", t_final, store_every, "reference")] = True
     if used == "fast":
         import time
 
@@ -304,7 +369,8 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
 
         z_fast = np.full(model.n_z, np.nan) if isinstance(zhat0, str) and zhat0 == "exact" else zhat_init
         try:                                          # NaN: the kernel makes e(0, 0) = 0 with its own arithmetic
-            raw = driver.run(model, t_final, x0, z_fast, schedules, max_step=max_step, max_norm=max_norm,
+            raw = driver.run(model, t_final, x0, z_fast, schedules, method=method, max_step=max_step, rtol=rtol,
+                             atol=atol, max_norm=max_norm,
                            store_every=store_every, prepared=prepared, progress=progress)
         except _numba_typing_error() as err:
             if engine == "fast":
@@ -360,10 +426,10 @@ def _choose_engine(engine, method, model):
 
     if engine == "reference":
         return "reference", None, None, 0.0
-    if method != "rk4":
+    if method not in ("rk4", "rk45"):
         if engine == "fast":
-            warnings.warn(FallbackWarning(f"engine='fast' runs method='rk4' only; method={method!r} runs in the "
-                                          "reference engine"), stacklevel=4)
+            warnings.warn(FallbackWarning(f"engine='fast' runs method='rk4' and 'rk45'; method={method!r} runs in "
+                                          "the reference engine"), stacklevel=4)
         return "reference", None, f"method={method!r} runs in the reference engine", 0.0
     t0 = time.perf_counter()
     try:
@@ -423,10 +489,6 @@ def _build_result(model, raw, options) -> SimulationResult:
         engine_info=raw.get("engine_info"),
         max_tracking_error=None if raw["max_eta"] != raw["max_eta"] else float(raw["max_eta"]),
     )
-    if meta["max_tracking_error"] is None and A["t"].size:
-        # n_r != n_p: the tracking error is y_p - y_r (SimulationResult.eta), known at the stored points
-        d = A["z"][:, :model.n_y] - A["z"][:, model.n_y:2 * model.n_y]
-        meta["max_tracking_error"] = float(np.max(np.linalg.norm(d, axis=1)))
     res = SimulationResult(
         t=A["t"], j=A["j"], x_p=X[:, :n_p].copy(), x_r=X[:, n_p:n_p + n_r].copy(), x_c=X[:, n_p + n_r:].copy(),
         z=A["z"], zhat=A["zhat"], e=A["e"], mu=A["mu"], tau=A["tau"], kappa=A["kappa"], b=A["b"].astype(np.int8),
