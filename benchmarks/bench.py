@@ -43,7 +43,68 @@ GOALS = {  # key: (description, predicate on the results)
              lambda r: r["rk45_s"] <= r["fast_s"] and r["final_state_error"]["fast (RK45, rtol 1e-6, atol 1e-9)"]
              <= r["final_state_error"]["fast (RK4, max_step 1e-3)"]),
     "batch_user": ("batch_user_1000: parallel efficiency >= 0.8", lambda r: r["batch_user_efficiency"] >= 0.8),
+    "study_10k_local": ("study_10k_local_s <= 60 (nqcs sweep, local executor, store included)",
+                        lambda r: r.get("study_10k_local_s", float("inf")) <= 60),
+    "study_10k_dask": ("study_10k_dask_s <= 1.25 x study_10k_local_s (2-worker LocalCluster)",
+                       lambda r: r.get("study_10k_dask_s", float("inf")) <= 1.25 * r.get("study_10k_local_s", 0)),
+    "resume_overhead": ("resume_overhead_s <= 2 (the finished 10,000-run study run again)",
+                        lambda r: r.get("resume_overhead_s", float("inf")) <= 2),
 }
+
+#: The study of the study_* keys: the paper's RR case, uniform random timing, one seed per run, 23 time units.
+STUDY_10K = """name = "bench-10k"
+base = "{base}"
+replicates = {n}
+[set]
+"networks[*].timing.law" = "uniform"
+"networks[*].timing.interval_min" = 0.005
+"""
+
+
+def study_benchmarks(res, raw, log, quick=False):
+    """study_10k_local_s, study_10k_dask_s, resume_overhead_s: `nqcs sweep` in a fresh process, store included."""
+    n = 10_000 if not quick else 200
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp, "study.toml")
+        f.write_text(STUDY_10K.format(base=ROOT / "examples" / "paper_fig1_rr.toml", n=n))
+        warm = Path(tmp, "warm.toml")
+        warm.write_text(STUDY_10K.format(base=ROOT / "examples" / "paper_fig1_rr.toml", n=4))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")]))
+        nqcs_cmd = [sys.executable, "-c", "from nqcs.cli import app; app()"]
+
+        cpu = {}
+
+        def timed(*args, study=f, key=None):
+            import resource
+
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            load = os.getloadavg()[0]
+            t0 = time.perf_counter()
+            subprocess.run(nqcs_cmd + ["sweep", str(study), *args, "--quiet"], env=env, check=True,
+                           capture_output=True)
+            wall = time.perf_counter() - t0
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            if key:   # CPU seconds of the sweep and its workers, and the machine's load when it started
+                cpu[key] = {"cpu_s": (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime), "loadavg_1min": load}
+            return wall
+
+        timed("--store", str(Path(tmp, "warm.sqlite")), "--workers", "1", study=warm)   # kernels into the caches
+        suffix = "" if not quick else "_quick"
+        res["study_10k_local_s" + suffix] = timed("--store", str(Path(tmp, "local.sqlite")), key="local")
+        log(f"study of {n} runs, nqcs sweep, local executor: {res['study_10k_local_s' + suffix]:.2f} s")
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            log("study_10k_dask_s skipped: install the [dask] extra")
+        else:
+            res["study_10k_dask_s" + suffix] = timed("--store", str(Path(tmp, "dask.sqlite")), "--executor", "dask",
+                                                     "--workers", "2", key="dask")
+            log(f"study of {n} runs, nqcs sweep, 2-worker LocalCluster: {res['study_10k_dask_s' + suffix]:.2f} s")
+        reps = [timed("--store", str(Path(tmp, "local.sqlite"))) for _ in range(3)]
+        res["resume_overhead_s" + suffix] = statistics.median(reps)
+        raw["resume_overhead_s"] = reps
+        res["study_cpu"] = cpu          # the machine may be shared: what the sweeps used, beside the wall times
+        log(f"the finished study run again (everything stored): {res['resume_overhead_s' + suffix]:.2f} s")
 
 USER_MODULE = """
 import math
@@ -95,6 +156,13 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
 """
 
 
+def _safe(goal, res):
+    try:
+        return goal(res)
+    except KeyError:                       # a key this run did not measure
+        return False
+
+
 def median_time(fn, reps, warmup=1):
     for _ in range(warmup):
         fn()
@@ -142,7 +210,21 @@ def main(argv=None):
     ap.add_argument("--out", default=str(ROOT / "out" / "bench"))
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="smaller batches and fewer repetitions (smoke test only)")
+    ap.add_argument("--only", choices=["all", "study"], default="all",
+                    help="'study': only the study_* and resume_overhead_s keys (merged into results.json)")
     args = ap.parse_args(argv)
+    if args.only == "study":
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        f = out / "results.json"
+        res = json.loads(f.read_text()) if f.is_file() else {}
+        raw = res.setdefault("raw_times_s", {})
+        study_benchmarks(res, raw, lambda m: print(m, flush=True), quick=args.quick)
+        res.setdefault("machine", machine())
+        res["goals"] = {k: {"goal": d, "met": bool(_safe(fn, res))} for k, (d, fn) in GOALS.items()}
+        f.write_text(json.dumps(res, indent=2))
+        print(f"wrote {f}")
+        return res
     reps = max(1, args.reps if not args.quick else 1)
     if not args.quick and reps < 5:
         ap.error("--reps must be at least 5 (medians of at least 5 repetitions); use --quick for a smoke test")
@@ -305,6 +387,8 @@ def main(argv=None):
     except ImportError as err:
         log(f"LMI benchmark skipped: {err} (install the [lmi] extra)")
 
+    study_benchmarks(res, raw, log, quick=args.quick)
+
     res["machine"] = machine()
     res["case"] = case
     res["transmissions_check"] = counts
@@ -321,7 +405,7 @@ def main(argv=None):
                      "batch_user_parallel_efficiency": res["batch_user_efficiency"]}
     if "lmi_warm_s" in res:
         res["ratios"]["lmi_solve_over_hinf_bisection"] = res["lmi_warm_s"] / res["hinf_check_s"]
-    res["goals"] = {k: {"goal": d, "met": bool(f(res))} for k, (d, f) in GOALS.items()}
+    res["goals"] = {k: {"goal": d, "met": bool(_safe(f, res))} for k, (d, f) in GOALS.items()}
     (out / "results.json").write_text(json.dumps(res, indent=2))
 
     rows = [("fast_s (event log only)", res["fast_s"]), ("fast, full trajectory", res["fast_full_store_s"]),
@@ -331,7 +415,8 @@ def main(argv=None):
             ("batch_10000_s", res["batch_10000_s"]), ("cold_compile_s", res["cold_compile_s"]),
             ("cached_start_s", res["cached_start_s"])]
     rows += [(k, res[k]) for k in ("user_w_s", "generic_user_s", "rk45_s", "batch_user_1000_s", "user_compile_cold_s",
-                                   "user_compile_cached_s", "lmi_warm_s", "lmi_cold_s", "hinf_check_s") if k in res]
+                                   "user_compile_cached_s", "lmi_warm_s", "lmi_cold_s", "hinf_check_s",
+                                   "study_10k_local_s", "study_10k_dask_s", "resume_overhead_s") if k in res]
     print()
     print(f"machine: {res['machine']['cores']} cores, {res['machine']['cpu_model']}")
     print(f"{'measure':32s} {'seconds':>12s}")

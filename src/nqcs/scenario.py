@@ -32,8 +32,8 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, ValidationError
 
-__all__ = ["Scenario", "ScenarioError", "load_scenario", "read_scenario", "parse_scenario", "build_system",
-           "run_scenario", "RunInterrupted"]
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "read_scenario", "parse_scenario", "parse_scenario_doc",
+           "build_system", "run_scenario", "RunInterrupted"]
 
 
 class ScenarioError(ValueError):
@@ -286,11 +286,14 @@ def _models(ann) -> list:
     return [m for a in typing.get_args(ann) for m in _models(a)]
 
 
-def _fields_at(loc) -> list[str]:
-    """The valid keys of the table at ``loc[:-1]`` (following union tags), for suggestions."""
+def _fields_at(loc, root=None) -> list[str]:
+    """The valid keys of the table at ``loc[:-1]`` (following union tags), for suggestions.
+
+    ``root``: the model the path starts from (the scenario; a study file's model for :mod:`nqcs.studies`).
+    """
     import typing
 
-    models = [Scenario]
+    models = [root or Scenario]
     for part in loc[:-1]:
         if isinstance(part, int):
             continue
@@ -305,14 +308,14 @@ def _fields_at(loc) -> list[str]:
     return sorted({f for m in models for f in m.model_fields})
 
 
-def _format_errors(err: ValidationError) -> list[str]:
+def _format_errors(err: ValidationError, root=None) -> list[str]:
     out = []
     for e in err.errors(include_url=False):
         loc, typ = e["loc"], e["type"]
         path = _path(loc)
         if typ == "extra_forbidden":
             key = loc[-1]
-            valid = _fields_at(loc)
+            valid = _fields_at(loc, root)
             near = difflib.get_close_matches(str(key), valid, n=1, cutoff=0.5)
             hint = f"; did you mean '{near[0]}'?" if near else ""
             out.append(f"{path}: unknown key '{key}'{hint} (valid keys: {', '.join(valid)})")
@@ -903,6 +906,25 @@ def _parse(text, source):
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(source, [f"not valid TOML: {err}"]) from None
+    return _parse_doc(doc, source)
+
+
+def parse_scenario_doc(doc: dict, source: str = "scenario", base_dir=None, *, run_checks: bool = True):
+    """Validate a scenario already read into a dict (TOML's tables); as :func:`parse_scenario`.
+
+    Used by :mod:`nqcs.studies`, which changes fields of a base scenario before validating each point.
+    ``run_checks=False`` leaves out the run tried in outline (the model compiled, the user's functions
+    called once, the memory a run needs), which :func:`simulate` checks again when it runs: a study's
+    worker builds a point that its plan has validated in full.
+    """
+    token = _BASE_DIR.set(None if base_dir is None else Path(base_dir).resolve())
+    try:
+        return _parse_doc(doc, source, run_checks)
+    finally:
+        _BASE_DIR.reset(token)
+
+
+def _parse_doc(doc, source, run_checks=True):
     try:
         sc = Scenario.model_validate(doc)
         schema, bad = [], set()
@@ -931,7 +953,7 @@ def _parse(text, source):
     if "horizon" in sim and not any(e.startswith("simulation.horizon") for e in opt_errs):
         errs += _check_traces(networks, sim["horizon"])
     errs = schema + [e for e in errs if e not in schema]
-    if not errs and system is not None:
+    if not errs and system is not None and run_checks:
         errs = _check_memory(sc.simulation, system)
     if errs:
         raise ScenarioError(source, errs)
