@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 
 from nqcs.cli import app
 from nqcs.scenario import ScenarioError, load_scenario, run_scenario
+from studies_helpers import toml_text
 
 N = int(os.environ.get("NQCS_FUZZ_EXAMPLES", "200"))
 
@@ -80,25 +81,6 @@ def _set(doc, path, value, delete=False):
         obj[path[-1]] = value
 
 
-def _toml(value) -> str:
-    """A TOML value (inline tables and arrays; floats with nan/inf)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf") if math.isinf(value) else repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
-    return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml(v)}" for k, v in value.items()) + "}"
-
-
-def _text(doc) -> str:
-    return "\n".join(f"{json.dumps(str(k))} = {_toml(v)}" for k, v in doc.items()) + "\n"
-
-
 @st.composite
 def scenario_bytes(draw):
     doc = json.loads(json.dumps(BASE))
@@ -120,7 +102,7 @@ def scenario_bytes(draw):
                 parent[draw(st.sampled_from(["horizn", "extra", "omega2", "Seeds"]))] = copy.deepcopy(draw(WEIRD))
         else:
             _set(doc, path, copy.deepcopy(draw(WEIRD)))
-    data = _text(doc).encode("utf-8")
+    data = toml_text(doc).encode("utf-8")
     damage = draw(st.sampled_from(["none"] * 6 + ["truncate", "bytes", "latin1"]))
     if damage == "truncate":
         data = data[: draw(st.integers(0, max(len(data) - 1, 0)))]

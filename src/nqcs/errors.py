@@ -12,6 +12,7 @@ import math
 from enum import IntEnum
 
 __all__ = [
+    "ProblemsError",
     "Status",
     "STATUS_SUCCESS",
     "STATUS_DIVERGED",
@@ -130,3 +131,12 @@ def fmt_pair(value: float, bound: float) -> tuple[str, str]:
     """``value`` and ``bound`` for a message: short (``.6g``) unless that makes them look equal, then in full."""
     a, b = f"{value:.6g}", f"{bound:.6g}"
     return (repr(float(value)), repr(float(bound))) if a == b and value != bound else (a, b)
+
+
+class ProblemsError(ValueError):
+    """An invalid input file; ``errors`` lists ``"path: problem"`` strings, one per problem."""
+
+    def __init__(self, source: str, errors: list[str]):
+        self.source = source
+        self.errors = list(errors)
+        super().__init__(f"{source}: {len(errors)} problem(s)\n" + "\n".join(f"  {e}" for e in self.errors))

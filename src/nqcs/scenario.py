@@ -32,17 +32,14 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, ValidationError
 
+from .errors import ProblemsError
+
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "read_scenario", "parse_scenario", "parse_scenario_doc",
            "build_system", "run_scenario", "RunInterrupted"]
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ProblemsError):
     """An invalid scenario; ``errors`` lists ``"path: problem"`` strings, one per problem."""
-
-    def __init__(self, source: str, errors: list[str]):
-        self.source = source
-        self.errors = list(errors)
-        super().__init__(f"{source}: {len(errors)} problem(s)\n" + "\n".join(f"  {e}" for e in self.errors))
 
 
 class _M(BaseModel):

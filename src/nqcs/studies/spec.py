@@ -42,6 +42,8 @@ from typing import Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError
 
+from ..errors import ProblemsError
+
 __all__ = ["Study", "StudyError", "MaspSpec", "parse_path", "format_path", "load_study_file", "parse_study",
            "axis_length", "axis_values", "MAX_RUNS"]
 
@@ -49,13 +51,8 @@ __all__ = ["Study", "StudyError", "MaspSpec", "parse_path", "format_path", "load
 MAX_RUNS = 100_000
 
 
-class StudyError(ValueError):
+class StudyError(ProblemsError):
     """An invalid study file; ``errors`` lists ``"path: problem"`` strings, one per problem."""
-
-    def __init__(self, source: str, errors: list[str]):
-        self.source = source
-        self.errors = list(errors)
-        super().__init__(f"{source}: {len(errors)} problem(s)\n" + "\n".join(f"  {e}" for e in self.errors))
 
 
 class _M(BaseModel):
