@@ -308,12 +308,17 @@ def main(argv=None):
     user_w_sys, all_user_sys = ua.with_user_w(sysm), ua.all_user(sysm)
     res["user_w_s"], raw["user_w_s"] = median_time(
         lambda: nqcs.simulate(user_w_sys, 23.0, engine="fast", store="events", **kw), max(reps, 5) * 3)
+    loop_w_sys = ua.with_user_w(sysm, ua.norm_w_loops)
+    res["user_w_loops_s"], raw["user_w_loops_s"] = median_time(
+        lambda: nqcs.simulate(loop_w_sys, 23.0, engine="fast", store="events", **kw), max(reps, 5) * 3)
     res["generic_user_s"], raw["generic_user_s"] = median_time(
         lambda: nqcs.simulate(all_user_sys, 23.0, engine="fast", store="events", **kw), max(reps, 5))
-    same = [nqcs.simulate(m_, 23.0, engine="fast", store="events", **kw) for m_ in (user_w_sys, all_user_sys)]
+    same = [nqcs.simulate(m_, 23.0, engine="fast", store="events", **kw)
+            for m_ in (user_w_sys, all_user_sys, loop_w_sys)]
     res["user_pieces_same_events"] = [bool(np.array_equal(r_.event_transmitted, fine.event_transmitted))
                                       for r_ in same]
-    log(f"user W: {res['user_w_s'] * 1e3:.2f} ms; every piece a user function: {res['generic_user_s'] * 1e3:.2f} ms "
+    log(f"user W: {res['user_w_s'] * 1e3:.2f} ms (written with loops: {res['user_w_loops_s'] * 1e3:.2f} ms); "
+        f"every piece a user function: {res['generic_user_s'] * 1e3:.2f} ms "
         f"(same transmissions as the built-in case: {res['user_pieces_same_events']})")
     rk_kw = dict(xp0=ra.XP0, xr0=ra.XR0, method="rk45", rtol=1e-6, atol=1e-9)
     res["rk45_s"], raw["rk45_s"] = median_time(
@@ -400,6 +405,7 @@ def main(argv=None):
                      "scipy_loop_over_fast_coarse": res["scipy_loop_s"] / res["fast_coarse_s"],
                      "reference_over_fast": res["reference_s"] / res["fast_s"],
                      "user_w_over_fast": res["user_w_s"] / res["fast_s"],
+                     "user_w_loops_over_fast": res["user_w_loops_s"] / res["fast_s"],
                      "generic_user_over_handwritten": res["generic_user_s"] / res["handwritten_numba_s"],
                      "rk45_over_fast": res["rk45_s"] / res["fast_s"],
                      "batch_user_parallel_efficiency": res["batch_user_efficiency"]}
@@ -414,7 +420,8 @@ def main(argv=None):
             ("scipy_loop_s", res["scipy_loop_s"]), ("batch_1000_s", res["batch_1000_s"]),
             ("batch_10000_s", res["batch_10000_s"]), ("cold_compile_s", res["cold_compile_s"]),
             ("cached_start_s", res["cached_start_s"])]
-    rows += [(k, res[k]) for k in ("user_w_s", "generic_user_s", "rk45_s", "batch_user_1000_s", "user_compile_cold_s",
+    rows += [(k, res[k]) for k in ("user_w_s", "user_w_loops_s", "generic_user_s", "rk45_s", "batch_user_1000_s",
+                                   "user_compile_cold_s",
                                    "user_compile_cached_s", "lmi_warm_s", "lmi_cold_s", "hinf_check_s",
                                    "study_10k_local_s", "study_10k_dask_s", "resume_overhead_s") if k in res]
     print()

@@ -46,15 +46,16 @@ def norm_w(e, mu, m, kappa, b, layout):
     return math.sqrt(np.sum(ee * ee) + np.sum(er * er) + np.sum(mu * mu))
 
 
-def with_user_w(sysm):
-    """``sysm`` with each network's W replaced by :func:`norm_w`."""
-    nets = [dataclasses.replace(n, trigger=dataclasses.replace(n.trigger, W=norm_w)) for n in sysm.networks]
+def with_user_w(sysm, w=None):
+    """``sysm`` with each network's W replaced by ``w`` (default :func:`norm_w`)."""
+    nets = [dataclasses.replace(n, trigger=dataclasses.replace(n.trigger, W=w or norm_w)) for n in sysm.networks]
     return nqcs.NetworkedSystem(plant=sysm.plant, controller=sysm.controller, networks=nets,
                                 reference=sysm.reference, feedforward=sysm.feedforward)
 
 
-def all_user(sysm):
-    """``sysm`` (the example) with every piece a user function: plant, reference, controller, feedforward and W."""
+def all_user(sysm, w=None):
+    """``sysm`` (the example) with every piece a user function: plant, reference, controller, feedforward and W
+    (``w``, default :func:`norm_w`)."""
     from nqcs.examples.robot_arms import Params
 
     pr = Params()
@@ -63,7 +64,7 @@ def all_user(sysm):
     plant = nqcs.System(4, 2, 4, dynamics=dynamics, output=output, params=params, name="arms (user)")
     ctrl = nqcs.System(0, 8, 2, output=controller, params=params, name="controller (user)")
     ff = nqcs.System(0, 4, 2, output=feedforward, params=params, name="feedforward (user)")
-    user = with_user_w(sysm)
+    user = with_user_w(sysm, w)
     return nqcs.NetworkedSystem(plant=plant, controller=ctrl, networks=user.networks, feedforward=ff)
 
 

@@ -75,6 +75,72 @@ def test_user_numpy_functions_are_compiled():
             assert b"test_fast" not in fh.read(), f
 
 
+# which signals travel over the network decides which outputs the generic flow evaluates between events
+# (nqcs.compile.pack.flow_needs; bits 1 y_p, 2 y_r, 4 u_c): every case runs the pendulum kernel of the test above
+_LIVE_CASES = [
+    ([("y", ["yp", "yr"]), ("u", ["uc"])], 0),        # everything held during flows
+    ([("y", ["yp", "yr"])], 4),                        # u_c reaches the plant directly: the controller runs
+    ([("y", ["yp"]), ("u", ["uc"])], 0),               # y_r direct, but nobody reads it between events
+    ([("y", ["yp"])], 4 | 2),                          # u_c direct, so the controller needs the live y_r
+    ([("u", ["uc"])], 0),                              # a static controller behind a networked u_c
+]
+
+
+@pytest.mark.parametrize("nodes, need", _LIVE_CASES)
+def test_the_generic_flow_evaluates_exactly_the_live_signals(nodes, need):
+    from nqcs.compile import compile_model
+    from nqcs.compile.pack import flow_needs
+
+    plant = nqcs.System(n_states=2, n_inputs=1, n_outputs=1, dynamics=pendulum, output=first_state,
+                        params={"g": 9.81, "d": 0.5}, name="pendulum")
+    ctrl = nqcs.System.static_gain([[-4.0, 4.0]])
+    net = nqcs.Network("bus", [nqcs.Node(n, sig) for n, sig in nodes], T=0.02, Delta=0.005, protocol="tod")
+    sysm = nqcs.NetworkedSystem(plant=plant, controller=ctrl, networks=[net])
+    assert flow_needs(compile_model(sysm)) == need
+    fast = nqcs.simulate(sysm, 2.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0])
+    assert fast.meta["engine"] == "fast"
+    assert_same(fast, nqcs.simulate(sysm, 2.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0], engine="reference"))
+
+
+def test_a_dynamic_controller_reads_the_live_outputs_it_is_not_sent():
+    from nqcs.compile import compile_model
+    from nqcs.compile.pack import flow_needs
+
+    plant = nqcs.System(n_states=2, n_inputs=1, n_outputs=1, dynamics=pendulum, output=first_state,
+                        params={"g": 9.81, "d": 0.5}, name="pendulum")
+    ctrl = nqcs.System.linear([[-1.0]], [[1.0, -1.0]], [[1.0]], [[-4.0, 4.0]], name="pi")
+    for nodes, need in (([("y", ["yp"]), ("u", ["uc"])], 2), ([("y", ["yr"]), ("u", ["uc"])], 1),
+                        ([("y", ["yp", "yr"]), ("u", ["uc"])], 0), ([("u", ["uc"])], 3), ([("y", ["yr"])], 5)):
+        net = nqcs.Network("bus", [nqcs.Node(n, sig) for n, sig in nodes], T=0.02, Delta=0.005)
+        assert flow_needs(compile_model(nqcs.NetworkedSystem(plant=plant, controller=ctrl, networks=[net]))) == need
+
+
+def test_borrowed_values_read_the_same_data_and_leave_every_owner_as_it_was():
+    import sys
+
+    from numba import njit
+    from numba.typed import Dict
+
+    from nqcs.kernels._borrow import borrowed
+
+    @njit
+    def total(P, n):
+        s = 0.0
+        for _ in range(n):
+            a, (b, d) = borrowed(P)
+            s += a[1] + b[0, 1] + d["k"]
+        return s
+
+    a, b = np.arange(3.0), np.ones((2, 2))
+    d = Dict()
+    d["k"] = 2.0
+    before = sys.getrefcount(a), sys.getrefcount(b)
+    assert total((a, (b, d)), 1000) == 1000 * (1.0 + 1.0 + 2.0)
+    assert total((a, (b, d)), 1000) == 4000.0            # the dict survived the copies that took one owner each
+    assert (sys.getrefcount(a), sys.getrefcount(b)) == before
+    assert d["k"] == 2.0 and a.tolist() == [0.0, 1.0, 2.0]
+
+
 def weird(t, x, u, params):
     return np.array([float(json.dumps(1.0)), -x[1]])
 

@@ -65,22 +65,26 @@ def _has_file(fn) -> bool:
 
 
 def _twin(fn, system, role, what, n_x, n_u, n_out):
-    """The compiled twin of one callable and its packed parameters."""
+    """The compiled twin of one callable, its packed parameters, and whether it writes into ``out``.
+
+    The generic flow calls every twin in the in-place form ``f(t, x, u, p, out)``: nqcs's own twins
+    of a missing function, a zero output and a :class:`LinearMap` are written that way (nothing
+    allocated per call); a user function or a registered twin returns its value, and the generated
+    module (:mod:`nqcs.kernels.generated`) wraps it, checking the returned length.
+    """
     from .registry import twin_of
     from ..networks import _static_zero
     from ..systems import LinearMap
 
     where = f"{role} '{system.name}' {what}"
-    if fn is None:
-        return nbf.empty_call, (np.zeros(0),)
+    if fn is None or fn is _static_zero:
+        return nbf.zeros_into, (np.zeros(0),), True
     if isinstance(fn, LinearMap):
-        return nbf.lin_call, (np.ascontiguousarray(fn.M, float).reshape(n_out, n_x),
-                              np.ascontiguousarray(fn.N, float).reshape(n_out, n_u))
-    if fn is _static_zero:
-        return nbf.zeros_call, (np.zeros(n_out),)
+        return nbf.lin_into, (np.ascontiguousarray(fn.M, float).reshape(n_out, n_x),
+                              np.ascontiguousarray(fn.N, float).reshape(n_out, n_u)), True
     tw = twin_of(fn)
     if tw is not None:                       # a registered twin (nqcs.compile.registry)
-        return tw.compiled, tw.pack(system.params)
+        return tw.compiled, tw.pack(system.params), False
     # a user function: compile it with numba, then call it once to check that it compiles and its shape
     import numba
 
@@ -126,7 +130,21 @@ def _twin(fn, system, role, what, n_x, n_u, n_out):
                             "1-d float numpy array (e.g. np.array([...]))")
     if out.size != n_out:
         raise NotCompilable(f"{where}: compiled function returned {out.size} values, expected {n_out}")
-    return jf, p
+    return jf, p, False
+
+
+def flow_needs(model) -> int:
+    """Which outputs the generic flow must evaluate between events (bits: 1 y_p, 2 y_r, 4 u_c).
+
+    During a flow every networked signal is held (``zhat``); a live value is read only where a
+    signal is not networked: ``u_c`` entries by the plant's input, ``y_p``/``y_r`` entries by the
+    controller (whose output or dynamics then needs them). At events every output is evaluated.
+    """
+    sp, sr, _, sc = model.slices
+    live = ~model.mask
+    uc = bool(live[sc].any())
+    ctrl = uc or model.n_c > 0
+    return (1 if ctrl and live[sp].any() else 0) | (2 if ctrl and live[sr].any() else 0) | (4 if uc else 0)
 
 
 def _is_linear_loop(p, r, c, ff):
@@ -301,10 +319,10 @@ def prepare(model):
                  _twin(ff.output, ff, "feedforward", "output", 0, r.n_states, nu),
                  _twin(c.dynamics, c, "controller", "dynamics", c.n_states, 2 * ny, c.n_states),
                  _twin(c.output, c, "controller", "output", c.n_states, 2 * ny, nu)]
-        dims = np.array([model.n_p, model.n_r, model.n_c, ny, nu], dtype=np.int64)
+        dims = np.array([model.n_p, model.n_r, model.n_c, ny, nu, flow_needs(model)], dtype=np.int64)
         flow = ("user", [p.dynamics, p.output, r.dynamics, r.output, ff.output, c.dynamics, c.output],
-                [fn for fn, _ in twins])
-        P = tuple(pr for _, pr in twins) + (dims,)
+                [fn for fn, _, _ in twins], [into for _, _, into in twins])
+        P = tuple(pr for _, pr, _ in twins) + (dims,)
     HP = tuple((pc.layout if pc.layout is not None else 0, pc.self_value if pc.self_value is not None else 0)
                for pc in pieces)
     S = np.zeros((N, max([1] + [pc.n_state for pc in pieces if pc.role == "select"])))

@@ -1,9 +1,9 @@
 """Compiled twins of nqcs's built-in callables (numba, cached on disk).
 
-Every function here has the one signature of nqcs, ``f(t, x, u, p) -> ndarray``,
-with ``p`` the packed parameters produced by :mod:`nqcs.kernels.fast`. The
-arithmetic follows the Python originals operation by operation, so that both
-engines agree to rounding.
+The twins of the generic flow have the in-place signature ``f(t, x, u, p, out)``
+(nothing allocated per call), with ``p`` the packed parameters produced by
+:mod:`nqcs.compile.pack`. The arithmetic follows the Python originals operation
+by operation, so that both engines agree to rounding.
 """
 from __future__ import annotations
 
@@ -13,15 +13,13 @@ import numpy as np
 from numba import njit, types
 from numba.typed import Dict
 
-__all__ = ["lin_call", "zeros_call", "empty_call", "arms_dynamics", "arms_output", "arms_controller",
-           "arms_feedforward", "arms_signals", "arms_rhs", "arms_rhs_live"]
+__all__ = ["lin_into", "zeros_into", "accumulate", "plant_input", "linear_signals", "linear_rhs"]
 
 
 @njit(cache=True)
-def lin_call(t, x, u, p):
-    """``M x + N u`` with ``p = (M, N)`` (the twin of :class:`nqcs.systems.LinearMap`)."""
+def lin_into(t, x, u, p, out):
+    """``out = M x + N u`` with ``p = (M, N)`` (the twin of :class:`nqcs.systems.LinearMap`, in place)."""
     M, N = p
-    out = np.zeros(M.shape[0])
     for i in range(M.shape[0]):
         s = 0.0
         for k in range(M.shape[1]):
@@ -29,19 +27,13 @@ def lin_call(t, x, u, p):
         for k in range(N.shape[1]):
             s += N[i, k] * u[k]
         out[i] = s
-    return out
 
 
 @njit(cache=True)
-def zeros_call(t, x, u, p):
-    """A zero output of length ``p[0].size`` (the default zero feedforward)."""
-    return np.zeros(p[0].size)
-
-
-@njit(cache=True)
-def empty_call(t, x, u, p):
-    """The dynamics of a static system: nothing."""
-    return np.empty(0)
+def zeros_into(t, x, u, p, out):
+    """A zero output (the default zero feedforward), or the dynamics of a static system (``out`` empty)."""
+    for i in range(out.size):
+        out[i] = 0.0
 
 
 @njit(cache=True)

@@ -41,7 +41,7 @@ def run(model, t_final, x0, zhat0, schedules, *, method="rk4", max_step=1e-3, rt
              transmitted=np.empty(n_ev_max, np.bool_), gamma=np.empty(n_ev_max), saturated=np.empty(n_ev_max, np.bool_))
     underflow = np.full(N, np.nan)
     info = np.zeros(10)        # info[7]: set to 1 by the caller to cancel; info[8]: time reached; info[9]: a bad node
-    info[4], info[5], info[6] = 2 * model.n_y, model.n_y, model.n_u
+    info[4], info[5], info[6] = 2 * model.n_y + 3 * model.n_u, model.n_y, model.n_u
     x = np.array(x0, dtype=float)
     zhat = np.array(zhat0, dtype=float)
     mu = pk["mu0"].copy()

@@ -38,6 +38,7 @@ from numba.core.errors import NumbaExperimentalFeatureWarning
 
 from ..errors import Status
 from . import _nbfuncs as nbf
+from ._borrow import borrowed
 
 __all__ = ["rhs_with", "sig_with", "TABLES", "ROWS", "EVENTS"]
 
@@ -199,63 +200,70 @@ def _store(i_row, t, j, x, zhat, z, mask, mu, taus, kap, bb, m_all, R_t, R_j, R_
 # ---------------------------------------------------------------------------------------------
 # the generic closed loop: calls the compiled twins of the seven callables
 # (pf, ph, rf, rh, fh, cf, ch) = plant dynamics/output, reference dynamics/output, feedforward output,
-# controller dynamics/output; Q = (their seven packed params, dims). The functions come as arguments:
-# from a generated module's attributes (cached, nqcs.kernels.generated) or from P (per process).
+# controller dynamics/output, each in the in-place form f(t, x, u, p, out) (a function that returns its
+# value is wrapped by the generated module, which checks the length); Q = (their seven packed params, dims).
+# Nothing is allocated per call: the outputs are written straight into z = (y_p, y_r, u_f, u_c) and into dx,
+# the inputs come from the scratch vector cin = (y^_p, y^_r | u = 0 | u_p | u_f), 2 n_y + 3 n_u entries.
+# The functions come as arguments: from a generated module's attributes (nqcs.kernels.generated).
 @njit(inline="always")
 def sig_with(ph, rh, fh, ch, t, x, zhat, mask, Q, z, cin):
+    # the kernel's arrays outlive this call: borrowed, so that neither they nor their slices are counted
+    # around every call of a user function (about 6 ns an array and call; kernels._borrow)
+    x, zhat, mask, z, cin = borrowed((x, zhat, mask, z, cin))
     dims = Q[7]
     n_p, n_r, n_y, n_u = dims[0], dims[1], dims[3], dims[4]
     xp = x[:n_p]
     xr = x[n_p:n_p + n_r]
     xc = x[n_p + n_r:]
-    zu = np.zeros(n_u)
-    yp = ph(t, xp, zu, Q[1])
-    yr = rh(t, xr, zu, Q[3])
-    uf = fh(t, np.empty(0), xr, Q[4])
-    # a user function may return another length later in the run: never read past what it returned
-    if yp.size != n_y:
-        raise ValueError("nqcs-shape: plant output")
-    if yr.size != n_y:
-        raise ValueError("nqcs-shape: reference output")
-    if uf.size != n_u:
-        raise ValueError("nqcs-shape: feedforward output")
-    for k in range(n_y):
-        z[k] = yp[k]
-        z[n_y + k] = yr[k]
-        cin[k] = zhat[k] if mask[k] else yp[k]
-        cin[n_y + k] = zhat[n_y + k] if mask[n_y + k] else yr[k]
-    uc = ch(t, xc, cin, Q[6])
-    if uc.size != n_u:
-        raise ValueError("nqcs-shape: controller output")
+    o = 2 * n_y
+    zu = cin[o:o + n_u]
     for k in range(n_u):
-        z[2 * n_y + k] = uf[k]
-        z[2 * n_y + n_u + k] = uc[k]
+        zu[k] = 0.0
+    ph(t, xp, zu, Q[1], z[:n_y])
+    for k in range(n_u):
+        zu[k] = 0.0
+    rh(t, xr, zu, Q[3], z[n_y:o])
+    fh(t, zu[:0], xr, Q[4], z[o:o + n_u])
+    for k in range(n_y):
+        cin[k] = zhat[k] if mask[k] else z[k]
+        cin[n_y + k] = zhat[n_y + k] if mask[n_y + k] else z[n_y + k]
+    ch(t, xc, cin[:o], Q[6], z[o + n_u:o + 2 * n_u])
 
 
 @njit(inline="always")
 def rhs_with(pf, ph, rf, rh, fh, cf, ch, t, x, zhat, mask, Q, dx, z, cin):
-    sig_with(ph, rh, fh, ch, t, x, zhat, mask, Q, z, cin)
+    # the flow needs a live signal only where it is not networked: dims[5] says which outputs are read
+    # (1: y_p, 2: y_r, 4: u_c; nqcs.compile.pack.flow_needs); the others are held (zhat) during flows.
+    # u_f is always live: it drives the reference.
+    x, zhat, mask, dx, z, cin = borrowed((x, zhat, mask, dx, z, cin))     # as in sig_with
     dims = Q[7]
-    n_p, n_r, n_y, n_u = dims[0], dims[1], dims[3], dims[4]
-    u = np.empty(n_u)
-    uf = np.empty(n_u)
+    n_p, n_r, n_y, n_u, need = dims[0], dims[1], dims[3], dims[4], dims[5]
+    xp = x[:n_p]
+    xr = x[n_p:n_p + n_r]
+    xc = x[n_p + n_r:]
+    o = 2 * n_y
+    zu = cin[o:o + n_u]
+    if need & 1:
+        for k in range(n_u):
+            zu[k] = 0.0
+        ph(t, xp, zu, Q[1], z[:n_y])
+    if need & 2:
+        for k in range(n_u):
+            zu[k] = 0.0
+        rh(t, xr, zu, Q[3], z[n_y:o])
+    fh(t, zu[:0], xr, Q[4], z[o:o + n_u])
+    for k in range(o):
+        cin[k] = zhat[k] if mask[k] else z[k]
+    if need & 4:
+        ch(t, xc, cin[:o], Q[6], z[o + n_u:o + 2 * n_u])
+    ou = o + n_u
+    u = cin[ou:ou + n_u]
+    uf = cin[ou + n_u:ou + 2 * n_u]
     for k in range(n_u):
         u[k], uf[k] = nbf.plant_input(zhat, z, mask, n_y, n_u, k)
-    fp = pf(t, x[:n_p], u, Q[0])
-    fr = rf(t, x[n_p:n_p + n_r], uf, Q[2])
-    fc = cf(t, x[n_p + n_r:], cin, Q[5])
-    if fp.size != n_p:
-        raise ValueError("nqcs-shape: plant dynamics")
-    if fr.size != n_r:
-        raise ValueError("nqcs-shape: reference dynamics")
-    if fc.size != x.size - n_p - n_r:
-        raise ValueError("nqcs-shape: controller dynamics")
-    for k in range(n_p):
-        dx[k] = fp[k]
-    for k in range(n_r):
-        dx[n_p + k] = fr[k]
-    for k in range(fc.size):
-        dx[n_p + n_r + k] = fc[k]
+    pf(t, xp, u, Q[0], dx[:n_p])
+    rf(t, xr, uf, Q[2], dx[n_p:n_p + n_r])
+    cf(t, xc, cin[:o], Q[5], dx[n_p + n_r:])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -418,7 +426,7 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     xn = np.empty(nx)
     hbox = np.full(1, np.nan)          # the step carried across events (method 1)
     z = np.empty(nz)
-    cin = np.empty(int(info[4]))       # the controller input (y^_p, y^_r): 2 n_y entries
+    cin = np.empty(int(info[4]))       # the controller input (y^_p, y^_r), then the generic flow's scratch
     m_all = np.zeros(nz)
     kidx = np.zeros(N, np.int64)       # next sampling instant
     bb = np.zeros(N, np.int64)

@@ -70,7 +70,7 @@ def _source_hash(modules) -> str:
     h = hashlib.sha256()
     h.update(f"nqcs {__version__} numba {numba.__version__} python {sys.version}".encode())
     here = Path(__file__).parent
-    for f in ("fast.py", "_nbfuncs.py", "generated.py", "../compile/layout.py", "../compile/pieces.py"):
+    for f in ("fast.py", "_nbfuncs.py", "_borrow.py", "generated.py", "../compile/layout.py", "../compile/pieces.py"):
         h.update((here / f).read_bytes())
     for mod in sorted(set(modules)):
         src = inspect.getsourcefile(importlib.import_module(mod))
@@ -114,6 +114,7 @@ from numba import njit
 
 from nqcs.kernels import _nbfuncs as _nbf
 from nqcs.kernels import fast as _fast
+from nqcs.kernels._borrow import borrowed as _b
 '''
 
 _NO_HOOKS = {"hw": "_fast.no_w", "hphi": "_fast.no_phi", "hgam": "_fast.no_gamma", "hsel": "_fast.no_select",
@@ -124,21 +125,44 @@ _FLOW_USER = '''
 
 @njit(inline="always", cache=_C)
 def sig(t, x, zhat, mask, P, z, cin):
-    _fast.sig_with(_self.f1, _self.f3, _self.f4, _self.f6, t, x, zhat, mask, P, z, cin)
+    _fast.sig_with(_self.g1, _self.g3, _self.g4, _self.g6, t, x, zhat, mask, P, z, cin)
 
 
 @njit(inline="always", cache=_C)
 def rhs(t, x, zhat, mask, P, dx, z, cin):
-    _fast.rhs_with(_self.f0, _self.f1, _self.f2, _self.f3, _self.f4, _self.f5, _self.f6, t, x, zhat, mask, P, dx,
+    _fast.rhs_with(_self.g0, _self.g1, _self.g2, _self.g3, _self.g4, _self.g5, _self.g6, t, x, zhat, mask, P, dx,
                    z, cin)
 '''
+
+#: the seven callables of the generic flow, in the order of ``flow[1]`` (the names of ``nqcs-shape`` errors)
+_ROLES = ("plant dynamics", "plant output", "reference dynamics", "reference output", "feedforward output",
+          "controller dynamics", "controller output")
+
+# each callable in the in-place form the flow calls, g(t, x, u, p, out): nqcs's own in-place twins as they are
+_INTO = '''
+g{k} = f{k}
+'''
+
+# a callable that returns its value: copied into out after a check of its length (never read past it)
+_RETURNS = '''
+
+@njit(inline="always", cache=_C)
+def g{k}(t, x, u, p, out):
+    r = f{k}(t, x, u, p)
+    if r.size != out.size:
+        raise ValueError("nqcs-shape: {role}")
+    for i in range(out.size):
+        out[i] = r[i]
+'''
+
 
 _KERNEL = '''
 
 @njit(cache=_C, nogil=True)
 def kernel(P, HP, S, *args):
-    return _fast._kernel_body(_self.rhs, _self.sig, _self.hw, _self.hphi, _self.hgam, _self.hsel, _self.hq, P, HP, S,
-                              *args)
+    # the packed parameters outlive the call: passed on borrowed, without reference counting (kernels._borrow)
+    return _fast._kernel_body(_self.rhs, _self.sig, _self.hw, _self.hphi, _self.hgam, _self.hsel, _self.hq, _b(P),
+                              _b(HP), S, *args)
 '''
 
 
@@ -220,9 +244,10 @@ def build_kernel(flow, pieces=()):
     """The kernel module for a closed loop and its user pieces; returns ``(module, note)``.
 
     ``flow``: ``("linear",)``, ``("fused", rhs, signals)`` (a registered fused flow map) or
-    ``("user", python_pieces, compiled)``: the model's seven callables (plant dynamics/output,
-    reference dynamics/output, feedforward output, controller dynamics/output) and their numba
-    forms (:func:`nqcs.compile.pack._twin`). ``pieces``: :class:`nqcs.compile.pieces.Piece`
+    ``("user", python_pieces, compiled, into)``: the model's seven callables (plant dynamics/output,
+    reference dynamics/output, feedforward output, controller dynamics/output), their numba
+    forms (:func:`nqcs.compile.pack._twin`) and whether each writes into ``out`` (else it returns its
+    value and is wrapped). ``pieces``: :class:`nqcs.compile.pieces.Piece`
     objects; piece ``k`` is the module's ``u{k}``, called with ``HP[k] = (layout, self)``. The
     module's ``kernel(P, HP, S, *args)`` runs :func:`nqcs.kernels.fast._kernel_body`.
     """
@@ -234,8 +259,9 @@ def build_kernel(flow, pieces=()):
         refs.add("rhs", None, flow[1])
         refs.add("sig", None, flow[2])
     else:
-        for k, (py, nb) in enumerate(zip(flow[1], flow[2])):
+        for k, (py, nb, into) in enumerate(zip(flow[1], flow[2], flow[3])):
             refs.add(f"f{k}", py, nb)
+            body.append((_INTO if into else _RETURNS).format(k=k, role=_ROLES[k]))
         body.append(_FLOW_USER)
     for k, p in enumerate(pieces):
         refs.add(f"u{k}", p.fn, p.fn if hasattr(p.fn, "py_func") else None)
