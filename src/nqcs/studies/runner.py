@@ -2,10 +2,13 @@
 
 A chunk is ``{"context": ..., "points": {index: (doc, model_key)}, "runs": [run, ...]}`` (see
 :func:`make_chunks`). A worker process validates and compiles each model once
-(:data:`_MODELS`, keyed by the point's model key) and runs the compiled engine keeping only
+(:data:`_MODELS`, keyed by the model fields of the document the run simulates: its point's
+document with the run's random draws, so that a model is never used for a run whose
+resolved scenario it was not built from) and runs the compiled engine keeping only
 the event log and the end points (:func:`nqcs.simulate.simulate_prepared`, as
 :func:`nqcs.simulate_batch` does). Whatever a run raises becomes its row's ``status =
-"error"`` and ``message``: a failing run never stops the chunk.
+"error"`` and ``message`` (a ``sys.exit()`` in a user function too: ``"SystemExit: 5"``); only
+``KeyboardInterrupt`` stops a chunk.
 """
 from __future__ import annotations
 
@@ -20,7 +23,8 @@ __all__ = ["run_chunk", "make_chunks", "metrics", "BASE_COLUMNS"]
 BASE_COLUMNS = ("key", "run", "point", "replicate", "seed", "status", "message", "warnings", "engine",
                 "nqcs_version", "model_hash", "wall_s", "final_tracking_error", "max_tracking_error")
 
-#: Compiled models of this worker process: model key -> (scenario, system, model, memo, model hash).
+#: Compiled models of this worker process: the canonical JSON of the model fields of the document simulated
+#: (every table but ``initial``) -> (scenario, system, model, memo, model hash).
 _MODELS: dict = {}
 _MAX_MODELS = 64
 
@@ -46,29 +50,45 @@ def _run_tuple(r):
 def run_chunk(chunk) -> list[dict]:
     """Every run of a chunk, in order; one row (a dict of column -> value) per run."""
     ctx = chunk["context"]
-    return [run_one(ctx, chunk["points"][r["point"]][0], r) for r in chunk["runs"]]
+    fps, rows = {}, []
+    for r in chunk["runs"]:
+        doc = chunk["points"][r["point"]][0]
+        fp = None                        # the model's cache key: the point's, unless a draw changes a model field
+        if all(path[0] == "initial" for path, _ in r["overrides"]):
+            fp = fps.get(r["point"]) or fps.setdefault(r["point"], _model_fingerprint(doc))
+        rows.append(run_one(ctx, doc, r, fp))
+    return rows
 
 
-def run_one(ctx, point_doc, r) -> dict:
-    from ..studies.spec import assign
+def run_doc(point_doc, r) -> dict:
+    """The scenario document run ``r`` simulates: its point's document with the run's random draws."""
+    from .spec import assign
 
+    doc = point_doc
+    for path, v in r["overrides"]:
+        doc = assign(doc, tuple(path), v)
+    return doc
+
+
+def run_one(ctx, point_doc, r, fp=None) -> dict:
     t0 = time.perf_counter()
     seed = {"entropy": r["seed"][0], "spawn_key": list(r["seed"][1])}
     row = {"key": r["key"], "run": r["run"], "point": r["point"], "replicate": r["replicate"],
            "seed": json.dumps(seed, separators=(",", ":")), "nqcs_version": ctx["version"]}
     row.update({k: _plain(v) for k, v in r["params"].items()})
     try:
-        doc = point_doc
-        for path, v in r["overrides"]:
-            doc = assign(doc, tuple(path), v)
+        doc = run_doc(point_doc, r)
         ss = np.random.SeedSequence(seed["entropy"], spawn_key=tuple(seed["spawn_key"]))
         if ctx["kind"] == "masp":
             from .masp import bisect_point
 
             row.update(bisect_point(ctx, doc, ss))
         else:
-            row.update(_simulate(ctx, doc, r["model_key"], ss))
-    except Exception as err:  # noqa: BLE001 - one failing run is a row, never the end of the study
+            row.update(_simulate(ctx, doc, r["model_key"], ss, fp))
+    except KeyboardInterrupt:                   # Ctrl-C (or the sweep's SIGTERM): the study stops, no row
+        raise
+    except BaseException as err:  # noqa: BLE001 - one failing run is a row, never the end of the study: an
+        # exception, and a sys.exit() (SystemExit) or a GeneratorExit in a user function too
         row.update(status="error", message=f"{type(err).__name__}: {err}"[:2000])
     row.setdefault("message", "")
     row["wall_s"] = time.perf_counter() - t0
@@ -79,12 +99,24 @@ def _plain(v):
     return v if isinstance(v, (int, float, str, type(None))) else json.dumps(v)
 
 
-def prepared(ctx, doc, model_key):
-    """The validated scenario, system, compiled model, memo and model hash of ``doc`` (once per worker)."""
+def _model_fingerprint(doc) -> str:
+    """What the compiled model of ``doc`` depends on, as a cache key: every table but the initial states."""
+    from .plan import canonical
+
+    return canonical({k: v for k, v in doc.items() if k != "initial"})
+
+
+def prepared(ctx, doc, model_key, fp=None):
+    """The validated scenario, system, compiled model, memo and model hash of ``doc`` (once per worker).
+
+    Cached by the model fields of ``doc`` itself, not by the plan's ``model_key`` alone: a model built
+    from another document (a point's without the run's random draws) can never serve this run.
+    """
     from ..compile import compile_model
     from ..scenario import parse_scenario_doc
 
-    hit = _MODELS.get(model_key)
+    fp = fp or _model_fingerprint(doc)        # (given by run_chunk: the point's, when no draw changes the model)
+    hit = _MODELS.get(fp)
     if hit is not None:
         return hit
     # the plan validated the point in full; the checks simulate repeats are left out (they compile the model too)
@@ -94,8 +126,8 @@ def prepared(ctx, doc, model_key):
         _MODELS.pop(next(iter(_MODELS)))
     # the model's hash: of the resolved scenario's model fields (the plan's model key), equal in every process
     # (a pickle of the system is not: it differs between a CLI process and another)
-    _MODELS[model_key] = (sc, system, model, {}, model_key[:16])
-    return _MODELS[model_key]
+    _MODELS[fp] = (sc, system, model, {}, model_key[:16])
+    return _MODELS[fp]
 
 
 def warm_up(chunk) -> None:
@@ -108,21 +140,23 @@ def warm_up(chunk) -> None:
     from ..simulate import simulate_prepared
 
     ctx, r = chunk["context"], chunk["runs"][0]
-    doc = chunk["points"][r["point"]][0]
+    doc = run_doc(chunk["points"][r["point"]][0], r)           # with the run's random draws, as the run has it
     try:
         sc, system, model, memo, _ = prepared(ctx, doc, r["model_key"])
         sim = sc.simulation
         simulate_prepared(system, model, memo, min(sim.horizon, sim.max_step), xp0=sc.initial.xp0,
                           xr0=sc.initial.xr0, xc0=sc.initial.xc0, seed=0, max_step=sim.max_step,
                           max_norm=sim.max_norm, engine=sim.engine)
-    except Exception:  # noqa: BLE001 - the run itself reports what is wrong
+    except KeyboardInterrupt:
+        raise
+    except BaseException:  # noqa: BLE001 - the run itself reports what is wrong (in a worker), a sys.exit() too
         pass
 
 
-def _simulate(ctx, doc, model_key, ss) -> dict:
+def _simulate(ctx, doc, model_key, ss, fp=None) -> dict:
     from ..simulate import _build_result, simulate_prepared
 
-    sc, system, model, memo, mhash = prepared(ctx, doc, model_key)
+    sc, system, model, memo, mhash = prepared(ctx, doc, model_key, fp)
     ini, sim = doc.get("initial", {}), sc.simulation
     raw, used = simulate_prepared(system, model, memo, sim.horizon, xp0=ini.get("xp0"), xr0=ini.get("xr0"),
                                   xc0=ini.get("xc0"), seed=ss, max_step=sim.max_step, max_norm=sim.max_norm,
