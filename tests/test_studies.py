@@ -254,7 +254,7 @@ def test_nqcs_sweep_export_and_report(tmp_path):
     assert_same_rows(back, load_study(store))
     res = runner.invoke(app, ["report", str(store)])
     assert res.exit_code == 0, res.output
-    page = (tmp_path / "study.html").read_text()
+    page = (tmp_path / "runs.html").read_text()
     assert "nqcs study: tiny-study" in page and "Heat maps over networks[0].timing.interval_max and " \
                                                "networks[0].trigger.rho" in page
     assert page.count("data:image/png;base64,") >= 3
@@ -304,7 +304,7 @@ def test_the_rr_T_delta_example_runs_at_a_reduced_size(tmp_path):
     assert m[0.02] < m[0.01]
     nqcs.studies.write_study_report(tmp_path / "rr.sqlite")
     assert "Transmissions and tracking error against networks[*].timing.delay_max" in \
-        (tmp_path / "study.html").read_text()
+        (tmp_path / "rr.html").read_text()
 
 
 def test_the_tod_masp_example_runs_at_a_reduced_size_beside_the_certified_curve(tmp_path):

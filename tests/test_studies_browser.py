@@ -18,7 +18,7 @@ def test_study_html_opens_without_console_errors_and_shows_its_figures(browser, 
     doc["base"]["simulation"]["max_norm"] = 1e8
     sweep(doc, tmp_path / "runs.sqlite", workers=1)
     page = write_study_report(tmp_path / "runs.sqlite")
-    assert page == tmp_path / "study.html"
+    assert page == tmp_path / "runs.html"
     browser.get(page.as_uri())
     assert "nqcs study" in browser.title
     images = browser.execute_script(

@@ -108,6 +108,18 @@ def test_the_dask_executor_simulates_the_drawn_model_fields_as_local_does(tmp_pa
     assert_same_rows(load_study(tmp_path / "local.sqlite"), dask)
 
 
+# -- 2. the report of a store with error rows ----------------------------------------------------------------------
+def test_the_report_of_a_store_with_error_rows_lists_the_failed_runs(tmp_path):
+    f = _user_study(tmp_path, [0, 1])
+    store = tmp_path / "u.sqlite"
+    assert sweep(f, store, workers=1).statuses == {"success": 1, "error": 1}
+    res = runner.invoke(app, ["report", str(store)])
+    assert res.exit_code == 0, res.output
+    assert "Traceback" not in res.output
+    page = (tmp_path / "u.html").read_text()
+    assert "Runs that did not succeed (1)" in page and "ValueError: user dynamics failed on purpose" in page
+
+
 # -- 4. sys.exit() in a user function is an error row --------------------------------------------------------------
 @pytest.mark.parametrize("workers", [1, 2])
 def test_sys_exit_in_a_user_function_is_an_error_row(tmp_path, workers):
@@ -116,3 +128,29 @@ def test_sys_exit_in_a_user_function_is_an_error_row(tmp_path, workers):
     assert s.complete and s.statuses == {"success": 2, "error": 2}
     df = load_study(tmp_path / "x.sqlite")
     assert set(df.loc[df["status"] == "error", "message"]) == {"SystemExit: 5"}
+
+
+# -- 10. a report per store ----------------------------------------------------------------------------------------
+def test_two_stores_in_one_folder_get_a_report_each(tmp_path):
+    sweep(study(replicates=1), tmp_path / "a.sqlite", workers=1)
+    sweep(study(replicates=1, name="other"), tmp_path / "b.sqlite", workers=1)
+    for name in ("a", "b"):
+        res = runner.invoke(app, ["report", str(tmp_path / f"{name}.sqlite")])
+        assert res.exit_code == 0 and f"{name}.html" in res.output, res.output
+    assert "nqcs study: tiny-study" in (tmp_path / "a.html").read_text()
+    assert "nqcs study: other" in (tmp_path / "b.html").read_text()
+    assert not (tmp_path / "study.html").exists()
+
+
+# -- rough edges ---------------------------------------------------------------------------------------------------
+def _masp(**masp):
+    doc = study(kind="masp", replicates=1, grid={"networks[0].trigger.rho": [0.2]}, masp=masp)
+    return doc
+
+
+def test_a_masp_point_that_does_not_track_at_its_own_T_has_a_status_of_its_own(tmp_path):
+    s = sweep(_masp(window=0.5, track_tol=1e-9, max_iter=1), tmp_path / "m.sqlite", workers=1)
+    assert s.complete and s.statuses == {"not-tracking": 1}
+    row = load_study(tmp_path / "m.sqlite").iloc[0]
+    assert row["masp_scale"] is None or row["masp_scale"] != row["masp_scale"]
+    assert "does not track" in row["message"]

@@ -53,7 +53,9 @@ def bisect_point(ctx, doc, ss) -> dict:
     found = largest_scale(tracks, s_hi=m["s_hi"], rel_tol=m["rel_tol"], max_iter=m["max_iter"],
                           track_tol=m["track_tol"])
     s = found["scale"]
-    out = {"status": "success", "message": found["reason"] or "", "masp_scale": s,
+    # no scale: the loop does not track even at the point's own T_i, so there is no MASP to report; a status of
+    # its own, so that these rows are not counted (or drawn) as found
+    out = {"status": "success" if s is not None else "not-tracking", "message": found["reason"] or "", "masp_scale": s,
            "masp_evaluations": len(evals), "masp_points": json.dumps(evals), "engine": None, "warnings": ""}
     for i in idx:
         t = nets[i]["timing"]

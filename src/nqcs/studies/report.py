@@ -1,4 +1,4 @@
-"""``study.html``: one self-contained page of a study store (``nqcs report runs.sqlite``).
+"""``<store>.html``: one self-contained page of a study store (``nqcs report runs.sqlite`` writes ``runs.html``).
 
 Figures embedded as PNG data (no network access, no scripts), in the style of a run's
 ``report.html`` (:mod:`nqcs.report`): the statuses and warnings of every run; for each axis
@@ -42,6 +42,32 @@ def _networks(df):
             if c.startswith("transmissions[") and "." not in c[len("transmissions["):-1]]
 
 
+def _text(v) -> str:
+    """A stored text that may be NULL (None, or NaN once pandas has read it) as a string ("" for NULL)."""
+    if v is None or (isinstance(v, float) and v != v):
+        return ""
+    try:
+        import pandas as pd
+
+        if v is pd.NA:
+            return ""
+    except ImportError:  # pragma: no cover
+        pass
+    return str(v)
+
+
+#: Units of the fields an axis may set: the label of a figure's axis says what the number is.
+_UNITS = {"interval_max": "T_i, s", "interval": "T_i, s", "interval_min": "eps_i, s", "delay_max": "Delta_i, s",
+          "delay": "Delta_i, s", "horizon": "s", "max_step": "s", "tau0": "s"}
+
+
+def _label(col: str) -> str:
+    """``networks[*].timing.interval_max (T_i, s)``: the path, and what it is where nqcs knows its unit."""
+    last = col.split(".")[-1].split("[")[0]
+    unit = _UNITS.get(last)
+    return f"{col} ({unit})" if unit else col
+
+
 def _x(df, col):
     """Positions and tick labels of an axis (numbers as they are; anything else in order of appearance)."""
     if _numeric(df[col]):
@@ -50,18 +76,22 @@ def _x(df, col):
     return df[col].astype(str).map({c: k for k, c in enumerate(cats)}).astype(float), cats
 
 
-def _band(ax, df, xcol, ycol, label):
+def _band(ax, df, xcol, ycol, label, offset=0.0):
     x, cats = _x(df, xcol)
     d = df.assign(_x=x, _y=df[ycol].astype(float)).dropna(subset=["_y"])
     if d.empty:
         return False
     g = d.groupby("_x")["_y"]
     m, lo, hi = g.mean(), g.min(), g.max()
+    if cats:                    # categories: points with the range as error bars (no line: no order between them)
+        ax.errorbar(m.index + offset, m.values, yerr=[(m - lo).values, (hi - m).values], fmt="o", ms=4, capsize=3,
+                    label=label)
+        ax.set_xticks(range(len(cats)), cats, rotation=20, fontsize=7)
+        ax.set_xlim(-0.5, len(cats) - 0.5)
+        return True
     line, = ax.plot(m.index, m.values, "-o", ms=3, label=label)
     if (hi > lo).any():
         ax.fill_between(m.index, lo.values, hi.values, alpha=0.2, color=line.get_color())
-    if cats:
-        ax.set_xticks(range(len(cats)), cats, rotation=20, fontsize=7)
     return True
 
 
@@ -83,16 +113,17 @@ def figures(df, studies) -> list[tuple[str, str, str]]:
     else:
         for col in grid:
             fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6))
-            for n in nets:
-                _band(a1, ok, col, f"transmissions[{n}]", n)
+            cat = not _numeric(ok[col])            # categories: the series side by side, not on top of each other
+            for k, n in enumerate(nets):
+                _band(a1, ok, col, f"transmissions[{n}]", n, offset=(k - (len(nets) - 1) / 2) * 0.12 * cat)
             a1.set_ylabel("transmissions per network")
-            for c, lab in (("max_tracking_error", "max |eta|"), ("final_tracking_error", "final |eta|")):
-                _band(a2, ok, col, c, lab)
+            for k, (c, lab) in enumerate((("max_tracking_error", "max |eta|"), ("final_tracking_error", "final |eta|"))):
+                _band(a2, ok, col, c, lab, offset=(k - 0.5) * 0.12 * cat)
             a2.set_ylabel("tracking error")
             if _numeric(ok[col]) and (ok["max_tracking_error"].astype(float) > 0).all():
                 a2.set_yscale("log")
             for a in (a1, a2):
-                a.set_xlabel(col)
+                a.set_xlabel(_label(col))
                 a.grid(True, alpha=0.3)
                 a.legend(fontsize=7)
             fig.tight_layout()
@@ -109,8 +140,8 @@ def figures(df, studies) -> list[tuple[str, str, str]]:
                                                      for v in piv.columns], rotation=30, fontsize=7)
                 axh.set_yticks(range(piv.shape[0]), [f"{v:.4g}" if isinstance(v, float) else str(v)
                                                      for v in piv.index], fontsize=7)
-                axh.set_xlabel(a)
-                axh.set_ylabel(b)
+                axh.set_xlabel(_label(a))
+                axh.set_ylabel(_label(b))
                 axh.set_title(lab, fontsize=9)
                 fig.colorbar(im, ax=axh)
             fig.tight_layout()
@@ -129,10 +160,11 @@ def figures(df, studies) -> list[tuple[str, str, str]]:
             fig.tight_layout()
             title = f"Spread over {len(ok)} runs"
             out.append((title, title, _png(fig)))
-        for col in [c for c in rnd if _numeric(ok[c])][:4]:
+        # the random components that vary (a component of a vector draw with std 0 is a constant: no figure)
+        for col in [c for c in rnd if _numeric(ok[c]) and ok[c].astype(float).nunique() > 1][:4]:
             fig, ax = plt.subplots(figsize=(6, 3.2))
             ax.plot(ok[col].astype(float), ok["max_tracking_error"].astype(float), ".", ms=3)
-            ax.set_xlabel(col)
+            ax.set_xlabel(_label(col))
             ax.set_ylabel("max |eta|")
             ax.grid(True, alpha=0.3)
             fig.tight_layout()
@@ -163,8 +195,8 @@ def _masp_figure(plt, png, df, studies):
             ax.plot(cv["Delta"], cv["T"], "--", color=line.get_color(), label=f"{n}: certified (Theorem 1)")
     if not drawn:
         ax.text(0.5, 0.5, "no network tracked at its base T_i", ha="center", transform=ax.transAxes)
-    ax.set_xlabel("MAD Delta_i")
-    ax.set_ylabel("largest T_i (MASP)")
+    ax.set_xlabel("MAD Delta_i (s)")
+    ax.set_ylabel("largest T_i (MASP, s)")
     ax.set_yscale("log")
     ax.grid(True, which="both", alpha=0.3)
     if drawn:
@@ -178,9 +210,11 @@ def _masp_figure(plt, png, df, studies):
 
 
 def write_study_report(store, out=None) -> Path:
-    """Write ``study.html`` for a study store (beside it unless ``out`` is given); returns the path."""
+    """Write the HTML report of a study store: ``<store stem>.html`` beside it (``runs.sqlite`` -> ``runs.html``,
+    so that two stores in one folder have a report each) unless ``out`` is given; returns the path."""
     from ..fileio import write_text
     from ..report import _CSS
+    from .store import StoreError
     from .sweep import load_study
 
     store = Path(store)
@@ -195,6 +229,12 @@ def write_study_report(store, out=None) -> Path:
              f"<p>store <code>{e(str(store))}</code>: {len(df)} run(s) stored"
              + (f" of {planned} planned by the latest study file" if planned is not None else "")
              + f"; kind {e(str(last.get('kind', '?')))}; nqcs {e(str(last.get('nqcs_version', '?')))}.</p>"]
+    other = df.attrs.get("other_plan_runs") or 0
+    if other:
+        parts.append(f"<div class='warn'><h3>runs of other plans left out</h3><p>The store also holds {other} run(s) "
+                     "of another plan of this study (another base scenario, <code>[set]</code>, seed or nqcs version; "
+                     "swept with <code>--allow-mixed</code>); this page shows the latest plan's runs only "
+                     "(<code>load_study(store, plans=\"all\")</code> reads them all).</p></div>")
     if planned is not None and len(df) < planned:
         parts.append(f"<div class='warn'><h3>incomplete study</h3><p>{planned - len(df)} planned run(s) are not "
                      "stored yet: run <code>nqcs sweep</code> again to resume.</p></div>")
@@ -203,7 +243,7 @@ def write_study_report(store, out=None) -> Path:
                  + "".join(f"<tr><td>{e(str(k))}</td><td>{int(v)}</td></tr>" for k, v in counts.items()) + "</table>")
     codes = {}
     for w in df.get("warnings", []):
-        for c in (w or "").split(","):
+        for c in _text(w).split(","):
             if c:
                 codes[c] = codes.get(c, 0) + 1
     if codes:
@@ -220,7 +260,7 @@ def write_study_report(store, out=None) -> Path:
         parts.append("<h2>Empirical MASP per point</h2><table><tr><th>point</th>" + "".join(
             f"<th>{e(c)}</th>" for c in cols + ["masp_scale", "masp_evaluations", "message"]) + "</tr>")
         for _, r in df.sort_values("point").iterrows():
-            cells = [_fmt(r.get(c)) for c in cols + ["masp_scale", "masp_evaluations"]] + [e(str(r["message"] or ""))]
+            cells = [_fmt(r.get(c)) for c in cols + ["masp_scale", "masp_evaluations"]] + [e(_text(r["message"]))]
             parts.append(f"<tr><td>{int(r['point'])}</td>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
         parts.append("</table>")
     bad = df[df["status"] != "success"] if len(df) else df
@@ -229,7 +269,7 @@ def write_study_report(store, out=None) -> Path:
                      "<th>status</th><th>message</th></tr>")
         for _, r in bad.head(50).iterrows():
             parts.append(f"<tr><td>{int(r['point'])}</td><td>{int(r['replicate'])}</td><td class='bad'>"
-                         f"{e(str(r['status']))}</td><td>{e(str(r['message']))}</td></tr>")
+                         f"{e(_text(r['status']))}</td><td>{e(_text(r['message']))}</td></tr>")
         parts.append("</table>" + (f"<p>... and {len(bad) - 50} more (load_study lists them all).</p>"
                                    if len(bad) > 50 else ""))
     if last:
@@ -237,10 +277,16 @@ def write_study_report(store, out=None) -> Path:
         text = spec.get("text") or json.dumps(spec.get("study"), indent=2)
         parts.append(f"<h2>Study file</h2><pre>{e(text)}</pre>")
     parts.append("</body></html>")
-    return write_text(Path(out) if out is not None else store.parent / "study.html", "\n".join(parts))
+    if out is None:
+        out = store.with_name(store.stem + ".html")
+        if out == store:                                   # a store named *.html: never its own report
+            out = store.with_name(store.name + ".html")
+    elif Path(out).resolve() == store.resolve():
+        raise StoreError(f"{out}: that is the study store itself; give the report another file")
+    return write_text(Path(out), "\n".join(parts))
 
 
 def _fmt(v):
-    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+    if v is None or (isinstance(v, float) and not np.isfinite(v)) or _text(v) == "":
         return "-"
     return f"{v:.4g}" if isinstance(v, float) else html.escape(str(v))
