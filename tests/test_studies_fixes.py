@@ -143,9 +143,22 @@ def test_two_stores_in_one_folder_get_a_report_each(tmp_path):
 
 
 # -- rough edges ---------------------------------------------------------------------------------------------------
+def test_set_errors_name_the_set_entry_not_the_base():
+    with pytest.raises(StudyError) as e:
+        plan_study(study(set={"networks[*].timing.lw": "uniform", "simulation.horizon": "long"}))
+    msg = "\n".join(e.value.errors)
+    assert "set.\"networks[*].timing.lw\": networks[0].timing.lw: unknown key 'lw'" in msg
+    assert "set.\"simulation.horizon\": simulation.horizon = 'long'" in msg
+
+
 def _masp(**masp):
     doc = study(kind="masp", replicates=1, grid={"networks[0].trigger.rho": [0.2]}, masp=masp)
     return doc
+
+
+def test_a_masp_window_longer_than_the_horizon_is_refused():
+    with pytest.raises(StudyError, match=r"masp\.window = 5: longer than simulation\.horizon = 1"):
+        plan_study(_masp(window=5.0))
 
 
 def test_a_masp_point_that_does_not_track_at_its_own_T_has_a_status_of_its_own(tmp_path):

@@ -141,17 +141,27 @@ def make_plan(loaded) -> Plan:
     if not isinstance(base, dict):
         raise StudyError(src, errs + [f"{loaded.base_source}: expected a scenario table"])
     # [set]: fixed changes to the base
+    set_paths = []                        # (the concrete path set, the [set] entry that sets it)
     for path, value in st.set.items():
         where = f'set."{path}"'
         try:
             for p in expand(base, parse_path(path)):
                 base = assign(base, p, value)
+                set_paths.append((format_path(p), where))
         except ValueError as err:
             errs.append(f"{where}: {err}")
+
+    def whose(msg):
+        """The [set] entry a problem of the base lies under (its value is the one at fault), else the base."""
+        for fp, where in sorted(set_paths, key=lambda x: -len(x[0])):
+            if msg.startswith(fp) and msg[len(fp):len(fp) + 1] in (":", " ", ".", "["):
+                return where
+        return loaded.base_source
+
     try:
         Scenario.model_validate(base)
     except ValidationError as err:
-        errs += [f"{loaded.base_source}: {e}" for e in _format_errors(err)]
+        errs += [f"{whose(e)}: {e}" for e in _format_errors(err)]
     except Exception as err:  # noqa: BLE001 - a base that is no table at all
         errs.append(f"{loaded.base_source}: {err}")
 
@@ -216,6 +226,7 @@ def make_plan(loaded) -> Plan:
     z_vals = [[axis_values(spec) for _, _, spec in z] for z in zips]
     combos = itertools.product(*(g_vals + [list(zip(*zv)) for zv in z_vals]))
     base_resolved = None
+    short = []                               # masp: the points whose horizon is shorter than masp.window
     for combo in combos:
         doc, params = base, {}
         for (path, concrete, _), v in zip(grid, combo[:len(grid)]):
@@ -236,8 +247,16 @@ def make_plan(loaded) -> Plan:
         resolved = sc.model_dump(mode="python")
         if base_resolved is None:
             base_resolved = resolved
+        if st.kind == "masp" and sc.simulation.horizon < st.masp.window:
+            short.append((label, sc.simulation.horizon))
         points.append(Point(index=len(points), doc=doc, params=params, resolved_json=canonical(resolved),
                             model_key=_sha(canonical(_model_part(resolved)))))
+    if short:
+        label, h = short[0]
+        more = f" (and {len(short) - 1} more point(s))" if len(short) > 1 else ""
+        raise StudyError(src, [f"masp.window = {st.masp.window:g}: longer than simulation.horizon = {h:g} of point "
+                               f"({label}){more}; the tracking test looks at max |eta| over the last window time "
+                               "units of a run: give window <= horizon"])
     if bad:
         lines = [f"(plan): {len(bad)} of the {n_points:,} points ({how}: {n_runs:,} runs) are not valid "
                  "scenarios; fix the axes, or set on_invalid = \"skip\" to leave them out"]
