@@ -130,6 +130,87 @@ def test_sys_exit_in_a_user_function_is_an_error_row(tmp_path, workers):
     assert set(df.loc[df["status"] == "error", "message"]) == {"SystemExit: 5"}
 
 
+# -- 5. with one worker a run that ends its process is a row, the sweep goes on -----------------------------------
+def test_one_local_worker_runs_every_run_in_a_child_so_os_exit_is_a_row(tmp_path):
+    f = _user_study(tmp_path, [0, 3, 0.5])
+    s = sweep(f, tmp_path / "d.sqlite", workers=1)
+    assert s.complete and s.statuses == {"success": 2, "error": 1}
+    df = load_study(tmp_path / "d.sqlite")
+    bad = df[df["status"] == "error"]
+    assert list(bad["system.plant.params.mode"]) == [3]
+    assert bad["message"].str.contains("the worker process running it died 3 times").all()
+    res = runner.invoke(app, ["sweep", str(f), "--store", str(tmp_path / "c.sqlite"), "--workers", "1", "-q"])
+    assert res.exit_code == 0 and "3 of 3 planned runs stored" in res.output, res.output
+
+
+# -- 7. workers: capped at the work, absurd numbers refused --------------------------------------------------------
+def test_workers_are_capped_at_the_chunks_and_absurd_numbers_are_refused(tmp_path):
+    from nqcs.studies.executors import LocalExecutor, max_local_workers
+
+    s = sweep(study(replicates=1, grid={"networks[0].trigger.rho": [0.0, 0.1, 0.2]}), tmp_path / "w.sqlite",
+              workers=max_local_workers(), chunk_size=1)
+    assert s.complete and s.executor == "local (3 workers)"
+    with pytest.raises(ValueError, match="at most"):
+        LocalExecutor(100_000)
+    f = write_study(tmp_path / "s.toml", study())
+    res = runner.invoke(app, ["sweep", str(f), "--store", str(tmp_path / "x.sqlite"), "--workers", "100000"])
+    assert res.exit_code == 2 and "--workers 100000" in res.output and "at most" in res.output
+    assert not (tmp_path / "x.sqlite").exists()
+
+
+# -- 8. SIGTERM stops the workers too ------------------------------------------------------------------------------
+def test_sigterm_stops_the_sweep_and_its_workers_and_the_same_command_resumes(tmp_path):
+    psutil = pytest.importorskip("psutil")
+    doc = study(replicates=150)                      # 900 runs, a few seconds of work
+    doc["base"]["simulation"]["horizon"] = 30.0
+    f = write_study(tmp_path / "s.toml", doc)
+    store = tmp_path / "s.sqlite"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")]))
+    cmd = [sys.executable, "-c", "from nqcs.cli import app; app()", "sweep", str(f), "--store", str(store),
+           "--workers", "2", "--quiet"]
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.time()
+        children = []
+        while p.poll() is None and time.time() - t0 < 90:
+            try:
+                con = sqlite3.connect(f"file:{store}?mode=ro", uri=True, timeout=5)
+                n = con.execute("SELECT COUNT(*) FROM runs").fetchone()[0]
+                con.close()
+            except sqlite3.Error:
+                n = 0
+            children = psutil.Process(p.pid).children(recursive=True)
+            if n > 0 and children:
+                break
+            time.sleep(0.05)
+        assert children and p.poll() is None
+        p.send_signal(signal.SIGTERM)                # the sweep's process only, as a service manager does
+        out, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 143, out + err
+    assert "terminated (SIGTERM)" in out and "run the same command again to resume" in out
+    assert "Traceback" not in out + err
+    time.sleep(0.5)
+    alive = [c.pid for c in children if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
+    assert alive == [], "worker processes left behind"
+    n = len(load_study(store))
+    assert 0 < n < 900
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and "900 of 900 planned runs stored" in done.stdout, done.stdout + done.stderr
+
+
+# -- 9. a scheduler address that is none is an invalid option ------------------------------------------------------
+@pytest.mark.parametrize("address", ["not an address", "tcp://host", "http://host:8786", "tcp://host:99999"])
+def test_an_invalid_scheduler_address_is_refused_with_exit_2(tmp_path, address):
+    f = write_study(tmp_path / "s.toml", study())
+    res = runner.invoke(app, ["sweep", str(f), "--store", str(tmp_path / "ds.sqlite"), "--executor", "dask",
+                              "--scheduler", address])
+    assert res.exit_code == 2 and "invalid option" in res.output and "tcp://host:port" in res.output, res.output
+    assert "stored so far" not in res.output and not (tmp_path / "ds.sqlite").exists()
+
+
 # -- 10. a report per store ----------------------------------------------------------------------------------------
 def test_two_stores_in_one_folder_get_a_report_each(tmp_path):
     sweep(study(replicates=1), tmp_path / "a.sqlite", workers=1)

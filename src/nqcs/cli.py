@@ -591,8 +591,8 @@ def sweep(
 
     Exit codes: 0 every planned run is stored (failed runs are rows with their status); 2 invalid
     study, store or options (nothing run, nothing written); 1 the sweep stopped on an error (a full
-    disk, ...) or left planned runs unstored; 130 interrupted (what finished is stored: run the same
-    command again to resume).
+    disk, ...) or left planned runs unstored; 130 interrupted (Ctrl-C), 143 terminated (SIGTERM): the
+    workers are stopped, what finished is stored: run the same command again to resume.
     """
     from .studies.cli import export_command, sweep_command
 

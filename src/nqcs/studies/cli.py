@@ -1,10 +1,13 @@
 """``nqcs sweep`` and ``nqcs report STORE``: the command line of studies (wired into :mod:`nqcs.cli`).
 
 Every function returns the exit code: 0 done, 1 the sweep stopped on an error, 2 invalid input
-(nothing run, nothing written), 130 interrupted (what finished is stored).
+(nothing run, nothing written), 130 interrupted by Ctrl-C (SIGINT), 143 terminated by SIGTERM (in
+both cases the workers are ended, what finished is stored, and the same command resumes).
 """
 from __future__ import annotations
 
+import os
+import signal
 import time
 from pathlib import Path
 
@@ -36,6 +39,13 @@ class _Bar:
         self.name, self.planned, self.task, self.t0 = name, planned, None, None
 
     def __call__(self, done, total):
+        if self.task is None and total == 0:           # nothing to run: no bar, one line
+            self.prog.console.print(Text(f"{self.name}: all {self.planned} planned run(s) are already stored; "
+                                         "nothing to run"), highlight=False)
+            self.task = False
+            return
+        if self.task is False:
+            return
         if self.task is None:
             self.prog.start()
             self.t0 = time.perf_counter()
@@ -49,12 +59,39 @@ class _Bar:
         self.prog.update(self.task, completed=done, rate=f"{done / dt:.1f}" if dt > 0 else "-")
 
     def stop(self):
-        if self.task is not None:
+        if self.task is not None and self.task is not False:       # (a task id may be 0)
             self.prog.stop()
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the sweep's process as Ctrl-C is: the workers are ended, what finished is kept."""
+
+
+def _sigterm_handler(pid):
+    def handler(signum, frame):
+        if os.getpid() != pid:                # a forked worker: end as SIGTERM ends a process
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            os.kill(os.getpid(), signal.SIGTERM)
+            return
+        raise Terminated()
+    return handler
+
+
 def sweep_command(args, store, executor, workers, scheduler, quiet, parquet, console) -> int:
-    from .executors import ExecutorError
+    old = None
+    try:
+        old = signal.signal(signal.SIGTERM, _sigterm_handler(os.getpid()))
+    except ValueError:                        # not the main thread: SIGTERM keeps its handler
+        pass
+    try:
+        return _sweep_command(args, store, executor, workers, scheduler, quiet, parquet, console)
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+
+
+def _sweep_command(args, store, executor, workers, scheduler, quiet, parquet, console) -> int:
+    from .executors import ExecutorError, check_scheduler_address, max_local_workers
     from .spec import StudyError
     from .store import StoreError
     from .sweep import plan_study, sweep
@@ -75,12 +112,22 @@ def sweep_command(args, store, executor, workers, scheduler, quiet, parquet, con
     if workers is not None and workers < 1:
         _red(console, f"--workers {workers}: must be at least 1")
         return 2
+    if workers is not None and workers > max_local_workers():
+        _red(console, f"--workers {workers}: more worker processes than this machine can run usefully (at most "
+                      f"{max_local_workers()}: 4 per core, {os.cpu_count() or 1} cores; default one per core)")
+        return 2
     if scheduler is not None and executor != "dask":
         _red(console, "--scheduler is for --executor dask")
         return 2
     if scheduler is not None and workers is not None:
         _red(console, "--workers starts a LocalCluster; with --scheduler the cluster has its own workers: give one")
         return 2
+    if scheduler is not None:
+        try:
+            check_scheduler_address(scheduler)
+        except ValueError as err:
+            _red(console, f"--scheduler {scheduler!r}: invalid option: {str(err).split(': ', 1)[1]}")
+            return 2
     study = Path(args[0])
     try:
         plan = plan_study(study)                 # refused before anything is opened or run
@@ -96,17 +143,19 @@ def sweep_command(args, store, executor, workers, scheduler, quiet, parquet, con
     except (StoreError, ExecutorError) as err:
         _red(console, err)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
         if bar:
             bar.stop()
-        console.print(Text(f"interrupted: the runs that finished are in {store}; run the same command again to "
-                           "resume", style="yellow"))
-        return 130
+        how = "terminated (SIGTERM)" if isinstance(err, Terminated) else "interrupted"
+        console.print(Text(f"{how}: the workers were stopped; the runs that finished are in {store}; run the same "
+                           "command again to resume", style="yellow"))
+        return 143 if isinstance(err, Terminated) else 130
     except Exception as err:  # noqa: BLE001 - a full disk, a store removed under us: said, never a traceback
         if bar:
             bar.stop()
-        _red(console, f"the sweep stopped: {type(err).__name__}: {err}; the runs stored so far are kept in {store} "
-                      "(run the same command again to resume)")
+        kept = (f"; the runs stored so far are kept in {store} (run the same command again to resume)"
+                if Path(store).exists() else "")
+        _red(console, f"the sweep stopped: {type(err).__name__}: {err}{kept}")
         return 1
     finally:
         if bar:

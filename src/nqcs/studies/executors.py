@@ -17,7 +17,8 @@ from __future__ import annotations
 import os
 from abc import ABC, abstractmethod
 
-__all__ = ["Executor", "LocalExecutor", "DaskExecutor", "EXECUTORS", "get_executor", "ExecutorError", "ATTEMPTS"]
+__all__ = ["Executor", "LocalExecutor", "DaskExecutor", "EXECUTORS", "get_executor", "ExecutorError", "ATTEMPTS",
+           "max_local_workers", "check_scheduler_address"]
 
 #: How many times an item is tried on workers that die before it is given up.
 ATTEMPTS = 3
@@ -54,6 +55,9 @@ class Executor(ABC):
     def describe(self) -> str:
         return f"{self.name} ({self.workers} worker{'s' * (self.workers != 1)})"
 
+    def limit(self, n_items: int):
+        """Start no more workers than ``n_items`` (called before ``__enter__``); a cluster of its own ignores it."""
+
 
 class _Retrier:
     """Bookkeeping shared by the executors: attempts per item, splitting after a lost worker."""
@@ -83,20 +87,65 @@ class _Retrier:
         return again, None
 
 
+def max_local_workers() -> int:
+    """The most worker processes an executor starts on this machine: 4 per core (more only wait for a core)."""
+    return 4 * (os.cpu_count() or 1)
+
+
+def _check_workers(workers, what="workers"):
+    if workers is None:
+        return
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"{what}={workers!r} must be a whole number >= 1")
+    limit = max_local_workers()
+    if workers > limit:
+        raise ValueError(f"{what}={workers}: more worker processes than this machine can run usefully (at most "
+                         f"{limit}: 4 per core, {os.cpu_count() or 1} cores); give {what} <= {limit} (default: one "
+                         "per core)")
+
+
+def _stop_pool(ex, clean: bool):
+    """Shut a process pool down: wait for it after a clean end, else end its workers now (none left behind)."""
+    if clean:
+        ex.shutdown(wait=True, cancel_futures=True)
+        return
+    procs = list((getattr(ex, "_processes", None) or {}).values())
+    ex.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        try:
+            p.terminate()
+        except (OSError, ValueError, AttributeError):
+            pass
+    for p in procs:
+        try:
+            p.join(5)
+            if p.is_alive():
+                p.kill()
+                p.join(5)
+        except (OSError, ValueError, AttributeError, AssertionError):
+            pass
+
+
 class LocalExecutor(Executor):
-    """Processes on this machine (``workers``, default all cores); ``workers = 1`` runs in this process."""
+    """Processes on this machine (``workers``, default all cores, at most :func:`max_local_workers`).
+
+    Every run runs in a worker process, never in the caller's (``workers = 1``: a pool of one), so that a
+    run that ends its process (``os._exit``, a crash, the out-of-memory killer) is a row and the study goes
+    on. A pool never starts more workers than it has items. When the caller stops early (an exception,
+    Ctrl-C, SIGTERM in ``nqcs sweep``), the workers are ended at once: none is left behind.
+    """
 
     name = "local"
 
     def __init__(self, workers: int | None = None):
-        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-            raise ValueError(f"workers={workers!r} must be a whole number >= 1")
+        _check_workers(workers)
         self.workers = workers or os.cpu_count() or 1
 
+    def limit(self, n_items: int):
+        self.workers = max(1, min(self.workers, n_items))
+
     def results(self, fn, items, split=None):
-        if self.workers == 1:
-            for i, it in enumerate(items):
-                yield i, fn(it)
+        if not items:
             return
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -105,7 +154,8 @@ class LocalExecutor(Executor):
         # fork: the workers start with the models the parent compiled (and need no import of their own)
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
         lost = []
-        ex = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+        ex = ProcessPoolExecutor(max_workers=max(1, min(self.workers, len(items))), mp_context=ctx)
+        clean = False
         try:
             futs = {ex.submit(fn, it): (i, it) for i, it in enumerate(items)}
             for f in as_completed(futs):
@@ -116,11 +166,13 @@ class LocalExecutor(Executor):
                     lost.append((i, it))
                     continue
                 yield i, res
+            clean = True
         finally:
-            ex.shutdown(wait=True, cancel_futures=True)
+            _stop_pool(ex, clean)
         # the lost items again, a run at a time in a pool of one worker: a run that kills its worker is found
         # and given up alone after ATTEMPTS tries; the others are stored as if nothing had happened
         ex = None
+        clean = False
         try:
             for i, it in sorted(lost, key=lambda x: x[0]):
                 for part in (split(it) if split is not None else [it]):
@@ -140,9 +192,10 @@ class LocalExecutor(Executor):
                                          "killed, e.g. by the operating system for lack of memory, or exited)")
                         err.item = part
                         yield i, err
+            clean = True
         finally:
             if ex is not None:
-                ex.shutdown(wait=True, cancel_futures=True)
+                _stop_pool(ex, clean)
 
 
 class DaskExecutor(Executor):
@@ -156,10 +209,11 @@ class DaskExecutor(Executor):
     name = "dask"
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, *, connect_timeout: float = 10.0):
-        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-            raise ValueError(f"workers={workers!r} must be a whole number >= 1")
+        _check_workers(workers)
         if scheduler is not None and workers is not None:
             raise ValueError("give workers (a LocalCluster) or scheduler (an existing cluster), not both")
+        if scheduler is not None:
+            check_scheduler_address(scheduler)
         self.scheduler = scheduler
         self.workers = workers or (None if scheduler else os.cpu_count() or 1)
         self.connect_timeout = connect_timeout
@@ -202,6 +256,10 @@ class DaskExecutor(Executor):
         self.client = self.cluster = None
         return False
 
+    def limit(self, n_items: int):
+        if self.scheduler is None and self.cluster is None:
+            self.workers = max(1, min(self.workers, n_items))
+
     def describe(self) -> str:
         where = self.scheduler or "LocalCluster"
         return f"dask ({where}, {self.workers} worker{'s' * (self.workers != 1)})"
@@ -236,6 +294,33 @@ class DaskExecutor(Executor):
                     ac.add(submit(a))
             else:                                   # fn itself raised (it should not: runs catch their errors)
                 yield book.pending.pop(ident)[0], err
+
+
+_PROTOCOLS = ("tcp", "tls", "ucx", "ws", "wss")
+
+
+def check_scheduler_address(address) -> str:
+    """``address`` if it is a Dask scheduler address (``tcp://host:port``, ``host:port``; tls, ucx, ws, wss too);
+    else ValueError saying what is expected. Nothing is contacted."""
+    import re
+
+    if not isinstance(address, str) or not address.strip():
+        raise ValueError(f"scheduler={address!r}: not a Dask scheduler address; expected tcp://host:port "
+                         "(e.g. tcp://10.0.0.5:8786)")
+    m = re.fullmatch(r"(?:([A-Za-z][A-Za-z0-9+.-]*)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+)(?::(\d+))?/?", address)
+    why = None
+    if m is None:
+        why = "it is not of the form tcp://host:port"
+    elif m.group(1) is not None and m.group(1).lower() not in _PROTOCOLS:
+        why = f"the protocol {m.group(1)!r} is not one of {', '.join(_PROTOCOLS)}"
+    elif m.group(3) is None:
+        why = "it has no port (a scheduler listens on tcp://host:8786 by default)"
+    elif not 1 <= int(m.group(3)) <= 65535:
+        why = f"the port {m.group(3)} is not in 1..65535"
+    if why:
+        raise ValueError(f"scheduler={address!r}: not a Dask scheduler address: {why}; expected tcp://host:port "
+                         "(e.g. tcp://10.0.0.5:8786)")
+    return address
 
 
 EXECUTORS = {"local": LocalExecutor, "dask": DaskExecutor}

@@ -79,7 +79,8 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
         ``"local"``: a process pool on this machine; ``"dask"``: a ``LocalCluster`` of ``workers``
         processes, or the cluster at ``scheduler`` (``"tcp://host:8786"``).
     workers : int, optional
-        Processes (default: all cores; ``1`` with ``"local"`` runs in this process).
+        Worker processes (default: all cores; at most 4 per core; never more than there are chunks to
+        run). Every run runs in a worker, never in this process (``1``: a pool of one).
     progress : callable or bool, optional
         ``progress(done, total)`` after every stored batch (``total``: the runs to do now); ``True``
         shows the progress bar of ``nqcs sweep``.
@@ -91,7 +92,9 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
     Raises :class:`~nqcs.studies.StudyError` for an invalid study and :class:`~nqcs.studies.StoreError`
     for a store that cannot be used, both before anything runs or is written.
     """
-    from .executors import LocalExecutor, get_executor
+    from contextlib import closing
+
+    from .executors import get_executor
     from .runner import make_chunks, run_chunk, warm_up
     from .store import open_store
 
@@ -124,6 +127,7 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
             if progress:
                 progress(0, 0)
         else:
+            ex.limit(len(todo))              # never more workers than runs (a pool starts all its workers)
             try:
                 ex.__enter__()               # a cluster that cannot start: nothing written (a new store removed)
             except BaseException:
@@ -133,18 +137,20 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
                 st.record_study(plan, text)
                 if progress:
                     progress(0, len(todo))
-                if not (isinstance(ex, LocalExecutor) and ex.workers == 1):
-                    # the first model here: its kernel compiles (or loads) once, into the disk caches the workers
-                    # load from, and a forked worker starts with the model already built
-                    warm_up(make_chunks(plan, todo[:1], 1)[0])
+                # the first model here: its kernel compiles (or loads) once, into the disk caches the workers
+                # load from, and a forked worker starts with the model already built (one step, errors ignored:
+                # the run itself runs in a worker)
+                warm_up(make_chunks(plan, todo[:1], 1)[0])
                 size = chunk_size or _chunk_size(len(todo), ex.workers, plan.study.kind)
                 chunks = make_chunks(plan, todo, size)
-                for i, res in ex.results(run_chunk, chunks, split=_split):
-                    if isinstance(res, BaseException):       # given up: its runs are rows that say why
-                        res = _lost_rows(getattr(res, "item", chunks[i]), res)
-                    ran += st.insert(res, roles)
-                    if progress:
-                        progress(ran, len(todo))
+                # closing: a sweep stopped early (an error, Ctrl-C, SIGTERM) ends the workers it started at once
+                with closing(ex.results(run_chunk, chunks, split=_split)) as results:
+                    for i, res in results:
+                        if isinstance(res, BaseException):       # given up: its runs are rows that say why
+                            res = _lost_rows(getattr(res, "item", chunks[i]), res)
+                        ran += st.insert(res, roles)
+                        if progress:
+                            progress(ran, len(todo))
             finally:
                 ex.__exit__(None, None, None)
         keys = {r.key for r in plan.runs}
