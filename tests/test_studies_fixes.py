@@ -120,6 +120,32 @@ def test_the_report_of_a_store_with_error_rows_lists_the_failed_runs(tmp_path):
     assert "Runs that did not succeed (1)" in page and "ValueError: user dynamics failed on purpose" in page
 
 
+# -- 3. export never writes over the store, nor over a file unless --force -----------------------------------------
+def test_export_refuses_to_write_over_the_store_and_over_a_file_without_force(tmp_path):
+    store = tmp_path / "s.sqlite"
+    sweep(study(replicates=1), store, workers=1)
+    before = load_study(store)
+    (tmp_path / "sub").mkdir()
+    for spelling in (store, tmp_path / "sub" / ".." / "s.sqlite", Path(f"{store}-wal")):
+        res = runner.invoke(app, ["sweep", "export", str(store), "--parquet", str(spelling)])
+        assert res.exit_code == 2 and "the study store" in res.output, res.output
+        res = runner.invoke(app, ["sweep", "export", str(store), "--parquet", str(spelling), "--force"])
+        assert res.exit_code == 2, res.output
+    assert_same_rows(load_study(store), before)
+    out = tmp_path / "s.parquet"
+    assert runner.invoke(app, ["sweep", "export", str(store), "--parquet", str(out)]).exit_code == 0
+    stamp = out.stat().st_mtime_ns
+    res = runner.invoke(app, ["sweep", "export", str(store), "--parquet", str(out)])
+    assert res.exit_code == 2 and "exists" in res.output and "--force" in res.output
+    assert out.stat().st_mtime_ns == stamp
+    res = runner.invoke(app, ["sweep", "export", str(store), "--parquet", str(out), "--force"])
+    assert res.exit_code == 0, res.output
+    with pytest.raises(FileExistsError):
+        import nqcs.studies
+
+        nqcs.studies.export_parquet(store, out)
+
+
 # -- 4. sys.exit() in a user function is an error row --------------------------------------------------------------
 @pytest.mark.parametrize("workers", [1, 2])
 def test_sys_exit_in_a_user_function_is_an_error_row(tmp_path, workers):
@@ -141,6 +167,50 @@ def test_one_local_worker_runs_every_run_in_a_child_so_os_exit_is_a_row(tmp_path
     assert bad["message"].str.contains("the worker process running it died 3 times").all()
     res = runner.invoke(app, ["sweep", str(f), "--store", str(tmp_path / "c.sqlite"), "--workers", "1", "-q"])
     assert res.exit_code == 0 and "3 of 3 planned runs stored" in res.output, res.output
+
+
+# -- 6. rows of another plan are never mixed in silently -----------------------------------------------------------
+def test_a_store_refuses_the_rows_of_another_plan_unless_told_and_reads_the_latest(tmp_path):
+    store = tmp_path / "p.sqlite"
+    first = plan_study(study(replicates=1))
+    sweep(first, store, workers=1)
+    df = load_study(store)
+    assert (df["plan_hash"] == first.plan_hash).all()
+    # more axis values and replicates: the same plan, only the new runs run
+    more = study(replicates=2, grid={"networks[0].timing.interval_max": [0.03, 0.04, 0.05, 0.06],
+                                     "networks[0].trigger.rho": [0.0, 0.2]})
+    assert plan_study(more).plan_hash == first.plan_hash
+    assert sweep(more, store, workers=1).already_stored == 6
+    # another [set]: another plan, refused before anything is written
+    changed = study(replicates=1, set={"networks[0].timing.interval_min": 0.025})
+    with pytest.raises(StoreError, match=r"holds 16 run\(s\) of another plan .* base\.networks\[0\]\.timing"
+                                         r"\.interval_min.*--allow-mixed") as e:
+        sweep(changed, store, workers=1)
+    assert str(store) in str(e.value)
+    f = write_study(tmp_path / "changed.toml", changed)
+    res = runner.invoke(app, ["sweep", str(f), "--store", str(store), "-q"])
+    assert res.exit_code == 2 and "--allow-mixed" in res.output and "--store" in res.output
+    assert len(load_study(store)) == 16
+    # mixed knowingly: load_study and the report show the latest plan's rows, and say so
+    res = runner.invoke(app, ["sweep", str(f), "--store", str(store), "-q", "--allow-mixed"])
+    assert res.exit_code == 0, res.output
+    latest = load_study(store)
+    assert len(latest) == 6 and latest.attrs["other_plan_runs"] == 16
+    assert (latest["plan_hash"] == plan_study(changed).plan_hash).all()
+    assert len(load_study(store, plans="all")) == 22
+    assert "runs of other plans left out" in write_study_report(store).read_text()
+
+
+def test_a_store_of_format_version_1_is_read_but_never_written(tmp_path):
+    store = tmp_path / "v1.sqlite"
+    sweep(study(replicates=1), store, workers=1)
+    con = sqlite3.connect(store)
+    con.execute("UPDATE meta SET value = '1' WHERE key = 'format_version'")
+    con.commit()
+    con.close()
+    with pytest.raises(StoreError, match="format version 1 .*sweep into a new store"):
+        sweep(study(replicates=1), store, workers=1)
+    assert len(load_study(store)) == 6
 
 
 # -- 7. workers: capped at the work, absurd numbers refused --------------------------------------------------------
@@ -224,6 +294,24 @@ def test_two_stores_in_one_folder_get_a_report_each(tmp_path):
 
 
 # -- rough edges ---------------------------------------------------------------------------------------------------
+def test_a_store_in_a_new_folder_and_a_sweep_with_nothing_left_to_run(tmp_path):
+    f = write_study(tmp_path / "s.toml", study(replicates=1))
+    store = tmp_path / "out" / "sub" / "s.sqlite"
+    res = runner.invoke(app, ["sweep", str(f), "--store", str(store), "-q"])
+    assert res.exit_code == 0 and store.exists(), res.output
+    res = runner.invoke(app, ["sweep", str(f), "--store", str(store)])
+    assert res.exit_code == 0 and "all 6 planned run(s) are already stored" in res.output, res.output
+    assert "runs/s" not in res.output
+
+
+def test_messages_for_a_store_that_is_missing_or_no_store(tmp_path):
+    res = runner.invoke(app, ["report", str(tmp_path / "nonexist.sqlite")])
+    assert res.exit_code == 2 and "no such file" in res.output and "run folder" not in res.output, res.output
+    (tmp_path / "notes.sqlite").write_text("hello")
+    with pytest.raises(StoreError, match="not an nqcs study store"):
+        load_study(tmp_path / "notes.sqlite")
+
+
 def test_set_errors_name_the_set_entry_not_the_base():
     with pytest.raises(StudyError) as e:
         plan_study(study(set={"networks[*].timing.lw": "uniform", "simulation.horizon": "long"}))

@@ -549,16 +549,17 @@ def _print_warnings(console, runs):
 @app.command()
 def report(run_dir: Path = typer.Argument(..., help="A folder written by 'nqcs run', or a study store "
                                            "(runs.sqlite) written by 'nqcs sweep'.")):
-    """(Re)build the self-contained report.html of a run folder, or study.html of a study store.
+    """(Re)build the self-contained report.html of a run folder, or the HTML report of a study store.
 
-    Examples: nqcs report out/fig1 ; nqcs report runs.sqlite (writes study.html beside it)
+    Examples: nqcs report out/fig1 ; nqcs report runs.sqlite (writes runs.html beside it)
     """
     from .report import write_report
 
     from .report import RunFolderError
 
     console = _console()
-    if run_dir.is_file():                         # a study store: nqcs.studies.report
+    if run_dir.is_file() or (not run_dir.exists() and run_dir.suffix.lower() in (".sqlite", ".sqlite3", ".db")):
+        # a study store (or a missing one: said so, not "not a run folder"): nqcs.studies.report
         from .studies.cli import report_store
 
         raise typer.Exit(report_store(run_dir, console))
@@ -582,6 +583,11 @@ def sweep(
                                   "scheduler, e.g. tcp://host:8786."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar; only the summary line."),
     parquet: Path = typer.Option(None, "--parquet", help="With 'export': the parquet file to write."),
+    force: bool = typer.Option(False, "--force", help="With 'export': write over an existing --parquet file "
+                               "(never over the store itself)."),
+    allow_mixed: bool = typer.Option(False, "--allow-mixed", help="Sweep into a store that holds runs of another "
+                                     "plan of the study (another [set], base, seed or nqcs version); the report and "
+                                     "load_study then show the latest plan's runs."),
 ):
     """Run a study (a grid, random axes, replicates; docs/studies.md) into a resumable SQLite store.
 
@@ -598,8 +604,12 @@ def sweep(
 
     console = _console()
     if args and args[0] == "export":
-        raise typer.Exit(export_command(args[1:], parquet, store, console))
-    raise typer.Exit(sweep_command(args, store, executor, workers, scheduler, quiet, parquet, console))
+        raise typer.Exit(export_command(args[1:], parquet, store, console, force=force))
+    if force:
+        console.print(Text("--force goes with 'nqcs sweep export STORE --parquet OUT --force'", style="red"))
+        raise typer.Exit(2)
+    raise typer.Exit(sweep_command(args, store, executor, workers, scheduler, quiet, parquet, console,
+                                   allow_mixed=allow_mixed))
 
 
 @app.command()

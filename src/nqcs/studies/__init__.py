@@ -6,7 +6,7 @@
 * :mod:`.masp`: ``kind = "masp"``: the empirical largest ``T_i`` per point; Theorem 1's certified curve.
 * :mod:`.executors`: where chunks run (``local`` processes, ``dask``).
 * :mod:`.store`: the SQLite store (WAL, one row per run keyed by its content hash).
-* :mod:`.report`: ``study.html``.
+* :mod:`.report`: the store's HTML report (``runs.sqlite`` -> ``runs.html``).
 
 Front doors: :func:`sweep` (``nqcs sweep``) and :func:`load_study`; see docs/studies.md.
 """
@@ -30,30 +30,47 @@ __all__ = ["sweep", "load_study", "plan_study", "SweepSummary", "Study", "Loaded
            "export_parquet", "write_study_report"]
 
 
-def export_parquet(store, out):
-    """Write every stored run of ``store`` to a parquet file (needs pyarrow: the ``[dask]`` extra); returns the path."""
+def export_parquet(store, out, *, force: bool = False):
+    """Write every stored run of ``store`` (every plan, with its ``plan_hash`` column) to a parquet file; returns
+    the path. Needs pyarrow (the ``[dask]`` extra).
+
+    Never writes over the store itself (:class:`StoreError`, whatever the spelling of the path); an existing
+    ``out`` is replaced only with ``force=True`` (:class:`FileExistsError` otherwise). The file is written
+    atomically: a failed export leaves ``out`` as it was.
+    """
+    import os
     from pathlib import Path
 
     from ..fileio import atomic_write
+    from .store import StoreError
 
+    store, out = Path(store), Path(out)
+    own = [Path(f"{store}{sfx}") for sfx in ("", "-wal", "-shm", "-journal")]
+    if any(out.resolve() == f.resolve() or (out.exists() and f.exists() and os.path.samefile(out, f)) for f in own):
+        raise StoreError(f"--parquet {out}: that is the study store {store} itself (or one of its files); the "
+                         "export would overwrite the study. Give another file, e.g. --parquet "
+                         f"{store.with_suffix('.parquet')}")
+    if out.exists() and not force:
+        raise FileExistsError(f"--parquet {out}: the file exists; nqcs sweep export does not write over a file "
+                              "unless told to (--force; in Python force=True)")
     try:
         import pyarrow  # noqa: F401
     except ImportError as err:
         raise ImportError(f"export to parquet needs pyarrow: pip install 'nqcs[dask]' ({err})") from None
-    df = load_study(store)
+    df = load_study(store, plans="all")
     df.attrs = {}                       # parquet keeps columns; the roles are in the store
     for c in df.columns:                # a column of mixed kinds (a choice of numbers and names) as text
         kinds = {type(v) for v in df[c] if v is not None}
         if df[c].dtype == object and len(kinds - {int, float}) and len(kinds) > 1:
             df[c] = [None if v is None else str(v) for v in df[c]]
-    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_write(out) as f:
         df.to_parquet(f, index=False)
     return out
 
 
 def write_study_report(store, out=None):
-    """``study.html`` of a store (beside it by default); see :mod:`nqcs.studies.report`."""
+    """The HTML report of a store (``<store stem>.html`` beside it by default); see :mod:`nqcs.studies.report`."""
     from .report import write_study_report as _w
 
     return _w(store, out)

@@ -77,20 +77,20 @@ def _sigterm_handler(pid):
     return handler
 
 
-def sweep_command(args, store, executor, workers, scheduler, quiet, parquet, console) -> int:
+def sweep_command(args, store, executor, workers, scheduler, quiet, parquet, console, allow_mixed=False) -> int:
     old = None
     try:
         old = signal.signal(signal.SIGTERM, _sigterm_handler(os.getpid()))
     except ValueError:                        # not the main thread: SIGTERM keeps its handler
         pass
     try:
-        return _sweep_command(args, store, executor, workers, scheduler, quiet, parquet, console)
+        return _sweep_command(args, store, executor, workers, scheduler, quiet, parquet, console, allow_mixed)
     finally:
         if old is not None:
             signal.signal(signal.SIGTERM, old)
 
 
-def _sweep_command(args, store, executor, workers, scheduler, quiet, parquet, console) -> int:
+def _sweep_command(args, store, executor, workers, scheduler, quiet, parquet, console, allow_mixed) -> int:
     from .executors import ExecutorError, check_scheduler_address, max_local_workers
     from .spec import StudyError
     from .store import StoreError
@@ -136,7 +136,8 @@ def _sweep_command(args, store, executor, workers, scheduler, quiet, parquet, co
         return 2
     bar = None if quiet else _Bar(console, plan.study.name, len(plan.runs))
     try:
-        summary = sweep(plan, store, executor=executor, workers=workers, scheduler=scheduler, progress=bar)
+        summary = sweep(plan, store, executor=executor, workers=workers, scheduler=scheduler, progress=bar,
+                        allow_mixed=allow_mixed)
     except StudyError as err:
         _print_study_errors(console, err)
         return 2
@@ -174,7 +175,7 @@ def _sweep_command(args, store, executor, workers, scheduler, quiet, parquet, co
     return 0
 
 
-def export_command(args, parquet, store_opt, console) -> int:
+def export_command(args, parquet, store_opt, console, force=False) -> int:
     from . import export_parquet
     from .store import StoreError
 
@@ -182,10 +183,13 @@ def export_command(args, parquet, store_opt, console) -> int:
         _red(console, "nqcs sweep export takes the store as its argument: nqcs sweep export STORE --parquet OUT")
         return 2
     if len(args) != 1 or parquet is None:
-        _red(console, "usage: nqcs sweep export STORE --parquet OUT.parquet")
+        _red(console, "usage: nqcs sweep export STORE --parquet OUT.parquet [--force]")
         return 2
     try:
-        out = export_parquet(args[0], parquet)
+        out = export_parquet(args[0], parquet, force=force)
+    except FileExistsError as err:
+        _red(console, err)
+        return 2
     except StoreError as err:
         _red(console, err)
         return 2

@@ -29,7 +29,7 @@ import numpy as np
 from .spec import (StudyError, assign, axis_length, axis_problems, axis_values, draw, expand, format_path, lookup,
                    parse_path, random_problems)
 
-__all__ = ["Plan", "Point", "Run", "make_plan", "canonical"]
+__all__ = ["Plan", "Point", "Run", "make_plan", "canonical", "fixed_part", "fixed_diff"]
 
 #: Points whose errors are printed when a study is refused for invalid points.
 _SHOWN = 5
@@ -80,6 +80,8 @@ class Plan:
     version: str
     spec_hash: str
     duplicates: int = 0       # runs of identical inputs (equal keys) planned once
+    plan_hash: str = ""       # of the fixed part (see :func:`fixed_part`): rows of equal plan hashes belong together
+    fixed: dict = field(default_factory=dict)
 
     @property
     def study(self):
@@ -312,5 +314,42 @@ def make_plan(loaded) -> Plan:
     axes = {"grid": [p for p, _, _ in grid], "zip": [[p for p, _, _ in z] for z in zips],
             "random": [p for p, _, _ in rnd]}
     spec_hash = _sha(canonical({"study": st.model_dump(mode="json"), "base": base_resolved, "nqcs": version}))
+    concrete = [c for items in [grid] + zips + [rnd] for _, cs, _ in items for c in cs]
+    fixed = fixed_part(st, json.loads(points[0].resolved_json), concrete, version)
     return Plan(loaded=loaded, points=points, runs=runs, skipped=[(p, e) for p, _, e in skipped],
-                base_resolved=base_resolved, axes=axes, version=version, spec_hash=spec_hash, duplicates=duplicates)
+                base_resolved=base_resolved, axes=axes, version=version, spec_hash=spec_hash, duplicates=duplicates,
+                plan_hash=_sha(canonical(fixed)), fixed=fixed)
+
+
+#: What stands for an axis's field in :func:`fixed_part`.
+AXIS = "<axis>"
+
+
+def fixed_part(st, resolved: dict, axis_paths, version: str) -> dict:
+    """The part of a study that every run shares: the resolved base scenario after ``[set]`` (every field,
+    defaults included; the fields the axes set are ``"<axis>"``), the kind and its options, the seeds and
+    the nqcs version. Its hash (``plan_hash``) is stored with every row: rows of another plan (another
+    base, ``[set]``, seed or nqcs version) are not rows of this study, whatever their parameter columns say.
+    Editing the axes or the replicates keeps the plan hash (the runs that are new are added).
+    """
+    base = resolved
+    for c in axis_paths:
+        base = assign(base, c, AXIS)
+    return {"base": base, "kind": st.kind, "masp": st.masp.model_dump(mode="json") if st.masp else None,
+            "seed": st.seed, "seeds": st.seeds, "nqcs": version}
+
+
+def fixed_diff(a, b, where=(), out=None, limit=6) -> list:
+    """The paths (``base.networks[0].timing.interval_min``) at which two fixed parts differ (at most ``limit``)."""
+    out = [] if out is None else out
+    if len(out) >= limit:
+        return out
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b), key=str):
+            fixed_diff(a.get(k), b.get(k), where + (k,), out, limit)
+    elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        for k, (x, y) in enumerate(zip(a, b)):
+            fixed_diff(x, y, where + (k,), out, limit)
+    elif canonical(a) != canonical(b) and len(out) < limit:
+        out.append(format_path(where) or "(all)")
+    return out

@@ -117,7 +117,8 @@ def figures(df, studies) -> list[tuple[str, str, str]]:
             for k, n in enumerate(nets):
                 _band(a1, ok, col, f"transmissions[{n}]", n, offset=(k - (len(nets) - 1) / 2) * 0.12 * cat)
             a1.set_ylabel("transmissions per network")
-            for k, (c, lab) in enumerate((("max_tracking_error", "max |eta|"), ("final_tracking_error", "final |eta|"))):
+            errors = (("max_tracking_error", "max |eta|"), ("final_tracking_error", "final |eta|"))
+            for k, (c, lab) in enumerate(errors):
                 _band(a2, ok, col, c, lab, offset=(k - 0.5) * 0.12 * cat)
             a2.set_ylabel("tracking error")
             if _numeric(ok[col]) and (ok["max_tracking_error"].astype(float) > 0).all():

@@ -3,10 +3,17 @@
 Tables (docs/studies.md has the whole schema):
 
 * ``meta(key, value)``: ``format = "nqcs-study-store"``, ``format_version``, the study's name.
-* ``studies``: one row per time a study file was run against the store (its spec hash, the
-  file's text, the resolved base scenario, the planned count, the nqcs version, when).
-* ``runs``: ``key`` (PRIMARY KEY) and the columns of :data:`nqcs.studies.runner.BASE_COLUMNS`,
-  plus one column per axis and per network/node metric, added as they first appear.
+* ``studies``: one row per time a study file was run against the store (its spec hash, its plan
+  hash and fixed part, the file's text, the resolved base scenario, the planned count, the nqcs
+  version, when).
+* ``runs``: ``key`` (PRIMARY KEY), ``plan_hash`` (the plan the run belongs to: :func:`nqcs.studies.plan.fixed_part`)
+  and the columns of :data:`nqcs.studies.runner.BASE_COLUMNS`, plus one column per axis and per
+  network/node metric, added as they first appear.
+
+A store holds the rows of one plan: a sweep whose plan hash differs from the stored rows' (another
+``[set]``, base scenario, seed, kind options or nqcs version) is refused unless it is told to mix them
+(``allow_mixed``); :func:`read_frame` returns the latest plan's rows unless asked for all. Format version 1
+(before plan hashes) is read, never written to.
 * ``columns(name, role)``: what each added column is (``param``, ``metric``, ``masp``).
 
 Guarantees: only the process running the sweep writes (it holds an exclusive ``flock`` on the
@@ -28,22 +35,25 @@ from pathlib import Path
 __all__ = ["Store", "StoreError", "open_store", "read_frame", "FORMAT", "FORMAT_VERSION"]
 
 FORMAT = "nqcs-study-store"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Format versions this nqcs reads (it writes only :data:`FORMAT_VERSION`).
+READABLE_VERSIONS = ("1", "2")
 _HEADER = b"SQLite format 3\x00"
 
 _SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE studies (id INTEGER PRIMARY KEY AUTOINCREMENT, spec_hash TEXT NOT NULL, name TEXT NOT NULL,
                       kind TEXT NOT NULL, source TEXT, spec TEXT NOT NULL, base TEXT NOT NULL, axes TEXT NOT NULL,
-                      planned INTEGER NOT NULL, nqcs_version TEXT NOT NULL, started REAL NOT NULL);
+                      planned INTEGER NOT NULL, nqcs_version TEXT NOT NULL, started REAL NOT NULL,
+                      plan_hash TEXT, fixed TEXT);
 CREATE TABLE columns (name TEXT PRIMARY KEY, role TEXT NOT NULL);
-CREATE TABLE runs (key TEXT PRIMARY KEY, run INTEGER, point INTEGER, replicate INTEGER, seed TEXT,
+CREATE TABLE runs (key TEXT PRIMARY KEY, plan_hash TEXT, run INTEGER, point INTEGER, replicate INTEGER, seed TEXT,
                    status TEXT NOT NULL, message TEXT, warnings TEXT, engine TEXT, nqcs_version TEXT,
                    model_hash TEXT, wall_s REAL, final_tracking_error REAL, max_tracking_error REAL,
                    stored_at REAL);
 """
-_FIXED = ("key", "run", "point", "replicate", "seed", "status", "message", "warnings", "engine", "nqcs_version",
-          "model_hash", "wall_s", "final_tracking_error", "max_tracking_error", "stored_at")
+_FIXED = ("key", "plan_hash", "run", "point", "replicate", "seed", "status", "message", "warnings", "engine",
+          "nqcs_version", "model_hash", "wall_s", "final_tracking_error", "max_tracking_error", "stored_at")
 
 
 class StoreError(ValueError):
@@ -78,13 +88,13 @@ def _check_file(path: Path, *, write: bool):
         raise StoreError(f"{path}: not a file (a study store is one SQLite file)")
     if not path.exists():
         if not write:
-            raise StoreError(f"{path}: no such store")
+            raise StoreError(f"{path}: no such file (a study store is the SQLite file nqcs sweep --store writes)")
         parent = path.parent
-        if not parent.is_dir():
-            raise StoreError(f"{path}: the folder {parent} does not exist")
-        if not os.access(parent, os.W_OK):
+        if parent.exists() and not parent.is_dir():
+            raise StoreError(f"{path}: {parent} is not a folder")
+        if parent.exists() and not os.access(parent, os.W_OK):
             raise StoreError(f"{path}: cannot create the store, the folder {parent} is not writable")
-        return False
+        return False                      # a missing folder: open_store creates it (as nqcs run --out does)
     if path.stat().st_size == 0:
         if write:
             _writable(path)
@@ -95,6 +105,9 @@ def _check_file(path: Path, *, write: bool):
     except OSError as err:
         raise StoreError(f"{path}: cannot read it ({err.strerror})") from None
     if head != _HEADER:
+        if not write:
+            raise StoreError(f"{path}: not an nqcs study store: not an SQLite database (corrupt, or another kind of "
+                             f"file; its first bytes are {head[:16]!r}); give the .sqlite file of nqcs sweep --store")
         raise StoreError(f"{path}: not an SQLite database (corrupt, or another kind of file): its first bytes are "
                          f"{head[:16]!r}; nqcs sweep writes its runs to a store of its own, give another file")
     if write:
@@ -112,7 +125,7 @@ def _writable(path):
                          f"{path.name}-wal and -shm beside the store)")
 
 
-def _verify(con, path: Path):
+def _verify(con, path: Path, write: bool = True):
     """A store of this format, undamaged; StoreError otherwise (naming the file and what was found)."""
     try:
         ok = con.execute("PRAGMA quick_check").fetchone()
@@ -136,9 +149,15 @@ def _verify(con, path: Path):
     if meta.get("format") != FORMAT:
         raise StoreError(f"{path}: an SQLite database, but not an nqcs study store (meta.format = "
                          f"{meta.get('format')!r}); give another file")
-    if meta.get("format_version") != str(FORMAT_VERSION):
-        raise StoreError(f"{path}: a study store of format version {meta.get('format_version')!r}; this nqcs reads "
-                         f"version {FORMAT_VERSION}")
+    fv = meta.get("format_version")
+    if fv not in READABLE_VERSIONS:
+        raise StoreError(f"{path}: a study store of format version {fv!r}; this nqcs reads versions "
+                         f"{', '.join(READABLE_VERSIONS)} (a newer nqcs wrote it?)")
+    if write and fv != str(FORMAT_VERSION):
+        raise StoreError(f"{path}: a study store of format version {fv} (an older nqcs), whose rows record no plan "
+                         f"hash, so a sweep cannot tell whether they belong to this study's plan; nqcs reads it "
+                         f"(load_study, nqcs report) but writes only version {FORMAT_VERSION}: sweep into a new store "
+                         "(--store new.sqlite)")
     missing = {"runs", "studies", "columns"} - tables
     if missing:
         raise StoreError(f"{path}: a damaged study store (missing tables: {', '.join(sorted(missing))})")
@@ -167,6 +186,32 @@ class Store:
 
     def count(self) -> int:
         return self.con.execute("SELECT COUNT(*) FROM runs").fetchone()[0]
+
+    def plans(self) -> dict:
+        """plan hash -> the number of stored rows of that plan."""
+        return dict(self.con.execute("SELECT plan_hash, COUNT(*) FROM runs GROUP BY plan_hash").fetchall())
+
+    def check_plan(self, plan, allow_mixed: bool = False):
+        """StoreError when the store holds rows of another plan of the study (unless ``allow_mixed``)."""
+        from .plan import fixed_diff
+
+        others = {h: n for h, n in self.plans().items() if h != plan.plan_hash}
+        if not others or allow_mixed:
+            return
+        n = sum(others.values())
+        row = self.con.execute(
+            f"SELECT fixed FROM studies WHERE plan_hash IN ({', '.join('?' * len(others))}) ORDER BY id DESC LIMIT 1",
+            [h or "" for h in others]).fetchone()
+        what = ""
+        if row is not None and row[0]:
+            diff = fixed_diff(json.loads(row[0]), plan.fixed)
+            if diff:
+                what = f" (they differ at {', '.join(diff)})"
+        raise StoreError(f"{self.path}: holds {n} run(s) of another plan of study {plan.study.name!r}: another base "
+                         f"scenario, [set], seed, kind options or nqcs version{what}; their rows would mix with this "
+                         "plan's in one table (the same parameter columns, other inputs). Sweep into another store "
+                         "(--store other.sqlite), or mix them knowingly (--allow-mixed; load_study and nqcs report "
+                         "then show the latest plan's runs)")
 
     def study_name(self):
         r = self.con.execute("SELECT value FROM meta WHERE key = 'study'").fetchone()
@@ -199,12 +244,12 @@ class Store:
             if name is None:
                 self.con.execute("INSERT OR REPLACE INTO meta VALUES ('study', ?)", (st.name,))
             self.con.execute(
-                "INSERT INTO studies (spec_hash, name, kind, source, spec, base, axes, planned, nqcs_version, started)"
-                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "INSERT INTO studies (spec_hash, name, kind, source, spec, base, axes, planned, nqcs_version, started,"
+                " plan_hash, fixed) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (plan.spec_hash, st.name, st.kind, plan.loaded.source,
                  json.dumps({"study": st.model_dump(mode="json"), "text": text}),
                  json.dumps(plan.base_resolved, default=list), json.dumps(plan.axes), len(plan.runs), plan.version,
-                 time.time()))
+                 time.time(), plan.plan_hash, json.dumps(plan.fixed, default=list)))
 
     def insert(self, rows: list[dict], roles: dict | None = None) -> int:
         """Store rows (one transaction: all of them or none); rows whose key is stored are left as they are."""
@@ -284,6 +329,11 @@ def open_store(path, *, timeout: float = 2.0) -> Store:
     path = Path(path)
     existed = path.exists()
     exists = _check_file(path, write=True)
+    if not path.parent.exists():
+        try:
+            path.parent.mkdir(parents=True)
+        except OSError as err:
+            raise StoreError(f"{path}: cannot create the folder {path.parent} ({err.strerror or err})") from None
     fd = None
     if exists:
         # one sweep at a time: an advisory lock of our own, released when the process ends (even by kill -9)
@@ -336,15 +386,21 @@ def open_store(path, *, timeout: float = 2.0) -> Store:
         raise
 
 
-def read_frame(path):
-    """Every stored run of a store as a pandas DataFrame (read-only; StoreError when it is not a store)."""
+def read_frame(path, plans: str = "latest"):
+    """The stored runs of a store as a pandas DataFrame (read-only; StoreError when it is not a store).
+
+    ``plans = "latest"``: the rows of the plan of the latest sweep only (a store mixed with ``allow_mixed``
+    holds others: ``df.attrs["other_plan_runs"]`` counts them); ``"all"``: every row.
+    """
     import pandas as pd
 
+    if plans not in ("latest", "all"):
+        raise ValueError(f"plans={plans!r}: 'latest' or 'all'")
     path = Path(path)
     _check_file(path, write=False)
     con = _connect_ro(path)
     try:
-        meta = _verify(con, path)
+        meta = _verify(con, path, write=False)
         if meta is None:
             raise StoreError(f"{path}: an empty SQLite file, not an nqcs study store")
         cur = con.execute("SELECT * FROM runs ORDER BY point, replicate, key")
@@ -357,8 +413,17 @@ def read_frame(path):
         raise StoreError(f"{path}: cannot read the store ({err})") from None
     finally:
         con.close()
+    latest = studies[-1].get("plan_hash") if studies else None
+    other = 0
+    if plans == "latest" and latest and "plan_hash" in df.columns:
+        keep = (df["plan_hash"] == latest).to_numpy()
+        other = int((~keep).sum())
+        if other:
+            df = df[keep].reset_index(drop=True)
     df.attrs["columns"] = roles
     df.attrs["studies"] = studies
+    df.attrs["plan_hash"] = latest
+    df.attrs["other_plan_runs"] = other
     df.attrs["study"] = meta.get("study")
     return df
 

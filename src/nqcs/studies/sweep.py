@@ -64,7 +64,7 @@ def _chunk_size(n, workers, kind):
 
 
 def sweep(study, store, *, executor="local", workers: int | None = None, scheduler: str | None = None,
-          progress=None, chunk_size: int | None = None) -> SweepSummary:
+          progress=None, chunk_size: int | None = None, allow_mixed: bool = False) -> SweepSummary:
     """Run every run of ``study`` that ``store`` does not hold yet; return a :class:`SweepSummary`.
 
     Parameters
@@ -73,8 +73,8 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
         A study file (``examples/study_*.toml``; docs/studies.md), its tables as a dict, or its
         :func:`plan_study`.
     store : path
-        The SQLite store (created if missing). Running the same study again skips every stored
-        key: an interrupted sweep resumes where it stopped.
+        The SQLite store (created if missing, with its folder). Running the same study again skips
+        every stored key: an interrupted sweep resumes where it stopped.
     executor : {"local", "dask"} or Executor
         ``"local"``: a process pool on this machine; ``"dask"``: a ``LocalCluster`` of ``workers``
         processes, or the cluster at ``scheduler`` (``"tcp://host:8786"``).
@@ -86,6 +86,10 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
         shows the progress bar of ``nqcs sweep``.
     chunk_size : int, optional
         Runs per task (default: up to 256, at least four tasks per worker).
+    allow_mixed : bool
+        A store that holds rows of another plan of the study (another ``[set]``, base scenario, seed,
+        kind options or nqcs version: every row records its ``plan_hash``) is refused unless this is
+        true; :func:`load_study` then returns the latest plan's rows.
 
     Every executor stores the same rows (each run's seed is spawned from the study seed). A run
     that fails (diverges, raises) is a row with its ``status`` and ``message``; the sweep goes on.
@@ -116,6 +120,7 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
     st = open_store(store)
     try:
         st.check_study(plan)                 # a store of another study: refused before anything is written
+        st.check_plan(plan, allow_mixed)     # ... or of another plan of this one
         stored = st.keys()
         todo = [r for r in plan.runs if r.key not in stored]
         before = len(plan.runs) - len(todo)
@@ -148,6 +153,8 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
                     for i, res in results:
                         if isinstance(res, BaseException):       # given up: its runs are rows that say why
                             res = _lost_rows(getattr(res, "item", chunks[i]), res)
+                        for row in res:
+                            row["plan_hash"] = plan.plan_hash
                         ran += st.insert(res, roles)
                         if progress:
                             progress(ran, len(todo))
@@ -194,14 +201,17 @@ def _source_text(source):
         return None
 
 
-def load_study(path):
-    """Every stored run of a study store as a pandas DataFrame, one row per run.
+def load_study(path, plans: str = "latest"):
+    """The stored runs of a study store as a pandas DataFrame, one row per run.
 
     Columns: ``key``, ``point``, ``replicate``, ``seed``, ``status``, ``message``, ``warnings``, one column per
     axis (named by its path), ``final_tracking_error``, ``max_tracking_error``, ``wall_s`` and per network and
     node the counts (``transmissions[arm1]``, ``samples[arm1.q11]``, ...; docs/studies.md). ``df.attrs``
     holds the column roles and the study files run against the store. Reading never changes the store.
+
+    ``plans = "latest"`` (default): the rows of the latest sweep's plan (``plan_hash``) only; a store mixed
+    with ``allow_mixed`` holds others (``df.attrs["other_plan_runs"]`` counts them; ``plans = "all"`` reads them).
     """
     from .store import read_frame
 
-    return read_frame(path)
+    return read_frame(path, plans)
