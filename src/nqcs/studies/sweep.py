@@ -94,7 +94,8 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
     Every executor stores the same rows (each run's seed is spawned from the study seed). A run
     that fails (diverges, raises) is a row with its ``status`` and ``message``; the sweep goes on.
     Raises :class:`~nqcs.studies.StudyError` for an invalid study and :class:`~nqcs.studies.StoreError`
-    for a store that cannot be used, both before anything runs or is written.
+    for a store that cannot be used (or that holds rows of another plan, unless ``allow_mixed``), both before
+    anything runs or is written.
     """
     from contextlib import closing
 
