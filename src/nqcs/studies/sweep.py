@@ -64,7 +64,7 @@ def _chunk_size(n, workers, kind):
 
 
 def sweep(study, store, *, executor="local", workers: int | None = None, scheduler: str | None = None,
-          progress=None, chunk_size: int | None = None) -> SweepSummary:
+          progress=None, chunk_size: int | None = None, allow_mixed: bool = False) -> SweepSummary:
     """Run every run of ``study`` that ``store`` does not hold yet; return a :class:`SweepSummary`.
 
     Parameters
@@ -73,25 +73,33 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
         A study file (``examples/study_*.toml``; docs/studies.md), its tables as a dict, or its
         :func:`plan_study`.
     store : path
-        The SQLite store (created if missing). Running the same study again skips every stored
-        key: an interrupted sweep resumes where it stopped.
+        The SQLite store (created if missing, with its folder). Running the same study again skips
+        every stored key: an interrupted sweep resumes where it stopped.
     executor : {"local", "dask"} or Executor
         ``"local"``: a process pool on this machine; ``"dask"``: a ``LocalCluster`` of ``workers``
         processes, or the cluster at ``scheduler`` (``"tcp://host:8786"``).
     workers : int, optional
-        Processes (default: all cores; ``1`` with ``"local"`` runs in this process).
+        Worker processes (default: all cores; at most 4 per core; never more than there are chunks to
+        run). Every run runs in a worker, never in this process (``1``: a pool of one).
     progress : callable or bool, optional
         ``progress(done, total)`` after every stored batch (``total``: the runs to do now); ``True``
         shows the progress bar of ``nqcs sweep``.
     chunk_size : int, optional
         Runs per task (default: up to 256, at least four tasks per worker).
+    allow_mixed : bool
+        A store that holds rows of another plan of the study (another ``[set]``, base scenario, seed,
+        kind options or nqcs version: every row records its ``plan_hash``) is refused unless this is
+        true; :func:`load_study` then returns the latest plan's rows.
 
     Every executor stores the same rows (each run's seed is spawned from the study seed). A run
     that fails (diverges, raises) is a row with its ``status`` and ``message``; the sweep goes on.
     Raises :class:`~nqcs.studies.StudyError` for an invalid study and :class:`~nqcs.studies.StoreError`
-    for a store that cannot be used, both before anything runs or is written.
+    for a store that cannot be used (or that holds rows of another plan, unless ``allow_mixed``), both before
+    anything runs or is written.
     """
-    from .executors import LocalExecutor, get_executor
+    from contextlib import closing
+
+    from .executors import get_executor
     from .runner import make_chunks, run_chunk, warm_up
     from .store import open_store
 
@@ -113,6 +121,7 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
     st = open_store(store)
     try:
         st.check_study(plan)                 # a store of another study: refused before anything is written
+        st.check_plan(plan, allow_mixed)     # ... or of another plan of this one
         stored = st.keys()
         todo = [r for r in plan.runs if r.key not in stored]
         before = len(plan.runs) - len(todo)
@@ -124,6 +133,7 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
             if progress:
                 progress(0, 0)
         else:
+            ex.limit(len(todo))              # never more workers than runs (a pool starts all its workers)
             try:
                 ex.__enter__()               # a cluster that cannot start: nothing written (a new store removed)
             except BaseException:
@@ -133,18 +143,22 @@ def sweep(study, store, *, executor="local", workers: int | None = None, schedul
                 st.record_study(plan, text)
                 if progress:
                     progress(0, len(todo))
-                if not (isinstance(ex, LocalExecutor) and ex.workers == 1):
-                    # the first model here: its kernel compiles (or loads) once, into the disk caches the workers
-                    # load from, and a forked worker starts with the model already built
-                    warm_up(make_chunks(plan, todo[:1], 1)[0])
+                # the first model here: its kernel compiles (or loads) once, into the disk caches the workers
+                # load from, and a forked worker starts with the model already built (one step, errors ignored:
+                # the run itself runs in a worker)
+                warm_up(make_chunks(plan, todo[:1], 1)[0])
                 size = chunk_size or _chunk_size(len(todo), ex.workers, plan.study.kind)
                 chunks = make_chunks(plan, todo, size)
-                for i, res in ex.results(run_chunk, chunks, split=_split):
-                    if isinstance(res, BaseException):       # given up: its runs are rows that say why
-                        res = _lost_rows(getattr(res, "item", chunks[i]), res)
-                    ran += st.insert(res, roles)
-                    if progress:
-                        progress(ran, len(todo))
+                # closing: a sweep stopped early (an error, Ctrl-C, SIGTERM) ends the workers it started at once
+                with closing(ex.results(run_chunk, chunks, split=_split)) as results:
+                    for i, res in results:
+                        if isinstance(res, BaseException):       # given up: its runs are rows that say why
+                            res = _lost_rows(getattr(res, "item", chunks[i]), res)
+                        for row in res:
+                            row["plan_hash"] = plan.plan_hash
+                        ran += st.insert(res, roles)
+                        if progress:
+                            progress(ran, len(todo))
             finally:
                 ex.__exit__(None, None, None)
         keys = {r.key for r in plan.runs}
@@ -188,14 +202,17 @@ def _source_text(source):
         return None
 
 
-def load_study(path):
-    """Every stored run of a study store as a pandas DataFrame, one row per run.
+def load_study(path, plans: str = "latest"):
+    """The stored runs of a study store as a pandas DataFrame, one row per run.
 
     Columns: ``key``, ``point``, ``replicate``, ``seed``, ``status``, ``message``, ``warnings``, one column per
     axis (named by its path), ``final_tracking_error``, ``max_tracking_error``, ``wall_s`` and per network and
     node the counts (``transmissions[arm1]``, ``samples[arm1.q11]``, ...; docs/studies.md). ``df.attrs``
     holds the column roles and the study files run against the store. Reading never changes the store.
+
+    ``plans = "latest"`` (default): the rows of the latest sweep's plan (``plan_hash``) only; a store mixed
+    with ``allow_mixed`` holds others (``df.attrs["other_plan_runs"]`` counts them; ``plans = "all"`` reads them).
     """
     from .store import read_frame
 
-    return read_frame(path)
+    return read_frame(path, plans)
