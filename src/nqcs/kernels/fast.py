@@ -53,6 +53,7 @@ EVENTS = ("t", "j", "network", "kind", "node", "transmitted", "gamma", "saturate
 warnings.filterwarnings("ignore", category=NumbaExperimentalFeatureWarning)
 
 _TINY = np.finfo(float).tiny
+_HUGE = np.finfo(float).max
 # what the kernel returns (the front door turns 1 into result.status, the others into errors)
 # the kernel's return codes: nqcs.errors.Status, as plain integers for numba
 _K_OK, _K_DIVERGED, _K_ORDER, _K_SIGNAL, _K_GAMMA, _K_CANCEL, _K_NODE = (
@@ -262,27 +263,38 @@ def rhs_with(pf, ph, rf, rh, fh, cf, ch, t, x, zhat, mask, Q, dx, z, cin):
 
 @njit(inline="always")
 def rk4(rhs, sig, P, mask, t0, t1, x, zhat, max_step, max_norm, k1, k2, k3, k4, xt, z, cin):
+    """RK4 in equal steps of at most ``max_step`` from ``t0`` to ``t1``; returns ``(t reached, ok)``.
+
+    :func:`_kernel_body` runs the same steps written out in its loop (keep the two alike).
+    """
     n = max(1, math.ceil((t1 - t0) / max_step - 1e-9))
     dt = (t1 - t0) / n
     nx = x.size
+    # _bad's test, in the update loop: |v| <= lim fails exactly for a non-finite v or |v| > max_norm
+    lim = max_norm if max_norm < math.inf else _HUGE
+    ok = True
+    tk = t1
+    # the steps after a bad one are skipped, not left: a loop with an early exit ran this flow ~20% slower
     for k in range(n):
-        t = t0 + k * dt
-        rhs(t, x, zhat, mask, P, k1, z, cin)
-        for i in range(nx):
-            xt[i] = x[i] + dt / 2 * k1[i]
-        rhs(t + dt / 2, xt, zhat, mask, P, k2, z, cin)
-        for i in range(nx):
-            xt[i] = x[i] + dt / 2 * k2[i]
-        rhs(t + dt / 2, xt, zhat, mask, P, k3, z, cin)
-        for i in range(nx):
-            xt[i] = x[i] + dt * k3[i]
-        rhs(t + dt, xt, zhat, mask, P, k4, z, cin)
-        for i in range(nx):
-            x[i] = x[i] + dt / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i])
-        tk = t1 if k == n - 1 else t0 + (k + 1) * dt
-        if _bad(x, max_norm):
-            return tk, False
-    return t1, True
+        if ok:
+            t = t0 + k * dt
+            rhs(t, x, zhat, mask, P, k1, z, cin)
+            for i in range(nx):
+                xt[i] = x[i] + dt / 2 * k1[i]
+            rhs(t + dt / 2, xt, zhat, mask, P, k2, z, cin)
+            for i in range(nx):
+                xt[i] = x[i] + dt / 2 * k2[i]
+            rhs(t + dt / 2, xt, zhat, mask, P, k3, z, cin)
+            for i in range(nx):
+                xt[i] = x[i] + dt * k3[i]
+            rhs(t + dt, xt, zhat, mask, P, k4, z, cin)
+            for i in range(nx):
+                v = x[i] + dt / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i])
+                x[i] = v
+                ok = ok & (abs(v) <= lim)
+            if not ok:
+                tk = t1 if k == n - 1 else t0 + (k + 1) * dt
+    return tk, ok
 
 
 # -- Dormand-Prince 5(4): error-controlled steps, every flow ending exactly at the next event -------------
@@ -432,7 +444,9 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     ei = np.empty(nz)
     zi = np.empty(nz)
     pay_loc = np.empty(nz)
-    empty0 = np.empty(0)
+    # the network-local arguments of user pieces, (re)made only where one is called (an assignment in the
+    # loop on the other path would cost a refcount pair per event)
+    z_loc = e_loc = mu_loc = m_loc = np.empty(0)
     t = 0.0
     j = 0
     n_rows = 0
@@ -442,6 +456,7 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     max_eta = 0.0
     status = 0
     track = n_p == n_r                 # |x_p - x_r|; else |y_p - y_r| (SimulationResult.eta)
+    lim = max_norm if max_norm < math.inf else _HUGE    # rk4's divergence test, |v| <= lim
     n_y = int(info[5])
 
     # a point is stored at the start, after every flow and after every jump (three call sites);
@@ -510,7 +525,31 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
         t_stop = min(te, t_final)
         if t_stop > t:
             if method == 0:
-                tt, ok = rk4(rhs, sig, P, mask, t, t_stop, x, zhat, max_step, max_norm, k1, k2, k3, k4, xt, z, cin)
+                # rk4(...) written out: an inlined call binds its 14 arrays anew, a refcount pair each per flow
+                # (numba cannot prune them across the step loop), about a tenth of this case's run time
+                n_st = max(1, math.ceil((t_stop - t) / max_step - 1e-9))
+                dt = (t_stop - t) / n_st
+                ok = True
+                tt = t_stop
+                for k in range(n_st):
+                    if ok:
+                        ts_ = t + k * dt
+                        rhs(ts_, x, zhat, mask, P, k1, z, cin)
+                        for q in range(nx):
+                            xt[q] = x[q] + dt / 2 * k1[q]
+                        rhs(ts_ + dt / 2, xt, zhat, mask, P, k2, z, cin)
+                        for q in range(nx):
+                            xt[q] = x[q] + dt / 2 * k2[q]
+                        rhs(ts_ + dt / 2, xt, zhat, mask, P, k3, z, cin)
+                        for q in range(nx):
+                            xt[q] = x[q] + dt * k3[q]
+                        rhs(ts_ + dt, xt, zhat, mask, P, k4, z, cin)
+                        for q in range(nx):
+                            v = x[q] + dt / 6 * (k1[q] + 2 * k2[q] + 2 * k3[q] + k4[q])
+                            x[q] = v
+                            ok = ok & (abs(v) <= lim)
+                        if not ok:
+                            tt = t_stop if k == n_st - 1 else t + (k + 1) * dt
             else:
                 tt, ok = rk45(rhs, P, mask, t, t_stop, x, zhat, hbox, rtol, atol, max_step, max_norm, K, xt, xn, z,
                               cin)
@@ -601,8 +640,6 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                 m_loc = np.empty(ng)
                 for q in range(ng):
                     m_loc[q] = m_all[gidx[g0 + q]]
-            else:
-                z_loc = e_loc = mu_loc = m_loc = empty0
             if trig[i] == 0:
                 gamma = math.inf
             elif trig[i] == 2:
