@@ -62,21 +62,39 @@ def _ref(obj):
     return (mod, name), None
 
 
+_HASHES: dict = {}      # (files, their sizes and modification times) -> the hash of their contents
+
+
 def _source_hash(modules) -> str:
     import numba
 
     from .. import __version__
 
+    here = Path(__file__).parent
+    files = [here / f for f in ("fast.py", "_nbfuncs.py", "generated.py", "../compile/layout.py",
+                                "../compile/pieces.py")]
+    mods = sorted(set(modules))
+    srcs = [inspect.getsourcefile(importlib.import_module(mod)) for mod in mods]
+    # read and hashed once per process while no file changes (size and mtime in ns): a run pays a few stats
+    stamp = []
+    for f in files + [Path(src) for src in srcs if src]:
+        try:
+            st = os.stat(f)
+            stamp.append((str(f), st.st_size, st.st_mtime_ns))
+        except OSError:
+            stamp.append((str(f), -1, -1))
+    key = (tuple(mods), tuple(srcs), tuple(stamp))
+    if key in _HASHES:
+        return _HASHES[key]
     h = hashlib.sha256()
     h.update(f"nqcs {__version__} numba {numba.__version__} python {sys.version}".encode())
-    here = Path(__file__).parent
-    for f in ("fast.py", "_nbfuncs.py", "generated.py", "../compile/layout.py", "../compile/pieces.py"):
-        h.update((here / f).read_bytes())
-    for mod in sorted(set(modules)):
-        src = inspect.getsourcefile(importlib.import_module(mod))
+    for f in files:
+        h.update(f.read_bytes())
+    for mod, src in zip(mods, srcs):
         h.update(mod.encode())
         h.update(Path(src).read_bytes() if src else b"")
-    return h.hexdigest()[:24]
+    _HASHES[key] = out = h.hexdigest()[:24]
+    return out
 
 
 def _load(text: str, key: str):
