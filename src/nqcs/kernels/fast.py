@@ -54,6 +54,7 @@ EVENTS = ("t", "j", "network", "kind", "node", "transmitted", "gamma", "saturate
 warnings.filterwarnings("ignore", category=NumbaExperimentalFeatureWarning)
 
 _TINY = np.finfo(float).tiny
+_HUGE = np.finfo(float).max
 # what the kernel returns (the front door turns 1 into result.status, the others into errors)
 # the kernel's return codes: nqcs.errors.Status, as plain integers for numba
 _K_OK, _K_DIVERGED, _K_ORDER, _K_SIGNAL, _K_GAMMA, _K_CANCEL, _K_NODE = (
@@ -268,29 +269,42 @@ def rhs_with(pf, ph, rf, rh, fh, cf, ch, t, x, zhat, mask, Q, dx, z, cin):
 
 # ---------------------------------------------------------------------------------------------
 
+@njit
+def keep_alive(a):
+    """Nothing: a use of ``a`` that keeps it alive until here (its borrowed copies are used before)."""
+
+
 @njit(inline="always")
 def rk4(rhs, sig, P, mask, t0, t1, x, zhat, max_step, max_norm, k1, k2, k3, k4, xt, z, cin):
+    """RK4 in equal steps of at most ``max_step`` from ``t0`` to ``t1``; returns ``(t reached, ok)``."""
     n = max(1, math.ceil((t1 - t0) / max_step - 1e-9))
     dt = (t1 - t0) / n
     nx = x.size
+    # _bad's test, in the update loop: |v| <= lim fails exactly for a non-finite v or |v| > max_norm
+    lim = max_norm if max_norm < math.inf else _HUGE
+    ok = True
+    tk = t1
+    # the steps after a bad one are skipped, not left: a loop with an early exit ran this flow ~20% slower
     for k in range(n):
-        t = t0 + k * dt
-        rhs(t, x, zhat, mask, P, k1, z, cin)
-        for i in range(nx):
-            xt[i] = x[i] + dt / 2 * k1[i]
-        rhs(t + dt / 2, xt, zhat, mask, P, k2, z, cin)
-        for i in range(nx):
-            xt[i] = x[i] + dt / 2 * k2[i]
-        rhs(t + dt / 2, xt, zhat, mask, P, k3, z, cin)
-        for i in range(nx):
-            xt[i] = x[i] + dt * k3[i]
-        rhs(t + dt, xt, zhat, mask, P, k4, z, cin)
-        for i in range(nx):
-            x[i] = x[i] + dt / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i])
-        tk = t1 if k == n - 1 else t0 + (k + 1) * dt
-        if _bad(x, max_norm):
-            return tk, False
-    return t1, True
+        if ok:
+            t = t0 + k * dt
+            rhs(t, x, zhat, mask, P, k1, z, cin)
+            for i in range(nx):
+                xt[i] = x[i] + dt / 2 * k1[i]
+            rhs(t + dt / 2, xt, zhat, mask, P, k2, z, cin)
+            for i in range(nx):
+                xt[i] = x[i] + dt / 2 * k2[i]
+            rhs(t + dt / 2, xt, zhat, mask, P, k3, z, cin)
+            for i in range(nx):
+                xt[i] = x[i] + dt * k3[i]
+            rhs(t + dt, xt, zhat, mask, P, k4, z, cin)
+            for i in range(nx):
+                v = x[i] + dt / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i])
+                x[i] = v
+                ok = ok & (abs(v) <= lim)
+            if not ok:
+                tk = t1 if k == n - 1 else t0 + (k + 1) * dt
+    return tk, ok
 
 
 # -- Dormand-Prince 5(4): error-controlled steps, every flow ending exactly at the next event -------------
@@ -417,16 +431,16 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     N = g_off.size - 1
     nx = x.size
     nz = zhat.size
-    k1 = np.empty(nx)
-    k2 = np.empty(nx)
-    k3 = np.empty(nx)
-    k4 = np.empty(nx)
-    xt = np.empty(nx)
-    K = np.empty((7, nx))              # the Dormand-Prince stages (method 1)
-    xn = np.empty(nx)
+    # the work arrays of the flows: RK4 stages k1-k4 and xt, the Dormand-Prince stages K and xn (method 1), the
+    # signal vector z and cin, the controller input (y^_p, y^_r) and then the generic flow's scratch. They live
+    # until the kernel returns (`work` is read there) and are used borrowed (kernels._borrow), as are the
+    # caller's arrays: an inlined rk4(...) binds its 14 arrays anew per flow, and numba cannot prune the
+    # reference-count pairs of those bindings across the step loop (about a tenth of the paper's case)
+    work = (np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx), np.empty((7, nx)), np.empty(nx),
+            np.empty(nz), np.empty(int(info[4])))
+    k1, k2, k3, k4, xt, K, xn, z, cin = borrowed(work)
+    x, zhat, mask = borrowed((x, zhat, mask))
     hbox = np.full(1, np.nan)          # the step carried across events (method 1)
-    z = np.empty(nz)
-    cin = np.empty(int(info[4]))       # the controller input (y^_p, y^_r), then the generic flow's scratch
     m_all = np.zeros(nz)
     kidx = np.zeros(N, np.int64)       # next sampling instant
     bb = np.zeros(N, np.int64)
@@ -440,7 +454,9 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     ei = np.empty(nz)
     zi = np.empty(nz)
     pay_loc = np.empty(nz)
-    empty0 = np.empty(0)
+    # the network-local arguments of user pieces, (re)made only where one is called (an assignment in the
+    # loop on the other path would cost a refcount pair per event)
+    z_loc = e_loc = mu_loc = m_loc = np.empty(0)
     t = 0.0
     j = 0
     n_rows = 0
@@ -609,8 +625,6 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                 m_loc = np.empty(ng)
                 for q in range(ng):
                     m_loc[q] = m_all[gidx[g0 + q]]
-            else:
-                z_loc = e_loc = mu_loc = m_loc = empty0
             if trig[i] == 0:
                 gamma = math.inf
             elif trig[i] == 2:
@@ -762,4 +776,5 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     info[0] = t
     info[1] = j
     info[3] = max_eta
+    keep_alive(work)
     return n_rows, n_ev, status
