@@ -277,7 +277,7 @@ def _accumulate_py(h, d, s, comp, t_final, start):
 
     Returns the instants ``<= t_final`` and, for each, the index of its delay
     (the pair after it), plus the sum's state; the pure-Python twin of the
-    compiled version in :mod:`nqcs.kernels._nbfuncs`.
+    compiled :func:`_accumulate_loop`.
     """
     times = []
     t = s + comp
@@ -401,13 +401,43 @@ def arrival_times(times: np.ndarray, delays: np.ndarray) -> np.ndarray:
     return arr
 
 
+def _accumulate_loop(h, t_final, s, comp, out):
+    """Neumaier-compensated running sum, compiled by :func:`_accumulate` (the twin of :func:`_accumulate_py`).
+
+    Writes the instants ``<= t_final`` into ``out``; returns ``(count, s, comp, k)`` with
+    ``k`` the number of intervals consumed.
+    """
+    t = s + comp
+    k = 0
+    n = 0
+    while k < h.size and t <= t_final:
+        out[n] = t
+        n += 1
+        hk = h[k]
+        tnew = s + hk
+        if abs(s) >= abs(hk):
+            comp += (s - tnew) + hk
+        else:
+            comp += (hk - tnew) + s
+        s = tnew
+        t = s + comp
+        k += 1
+    return n, s, comp, k
+
+
+_COMPILED: dict = {}      # the numba form of _accumulate_loop, made on first use (cached on disk by numba)
+
+
 def _accumulate(h, t_final, s, comp):
     """Instants from the compensated running sum (compiled when numba is there); see :func:`_accumulate_py`."""
-    try:
-        from .kernels._nbfuncs import accumulate
-    except ImportError:  # pragma: no cover - numba is a dependency
-        ts, s, comp, k = _accumulate_py(h, np.zeros(0), s, comp, t_final, 0)
-        return np.asarray(ts, dtype=float), s, comp, k
+    acc = _COMPILED.get("accumulate")
+    if acc is None:
+        try:
+            from numba import njit
+        except ImportError:  # pragma: no cover - numba is a dependency
+            ts, s, comp, k = _accumulate_py(h, np.zeros(0), s, comp, t_final, 0)
+            return np.asarray(ts, dtype=float), s, comp, k
+        acc = _COMPILED.setdefault("accumulate", njit(cache=True)(_accumulate_loop))
     out = np.empty(h.size + 1)
-    n, s, comp, k = accumulate(np.ascontiguousarray(h, dtype=float), float(t_final), float(s), float(comp), out)
+    n, s, comp, k = acc(np.ascontiguousarray(h, dtype=float), float(t_final), float(s), float(comp), out)
     return out[:n], s, comp, k

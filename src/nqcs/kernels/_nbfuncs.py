@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit, types
 from numba.typed import Dict
 
-__all__ = ["lin_into", "zeros_into", "accumulate", "plant_input", "linear_signals", "linear_rhs"]
+__all__ = ["lin_into", "zeros_into", "plant_input", "linear_signals", "linear_rhs"]
 
 
 @njit(cache=True)
@@ -34,31 +34,6 @@ def zeros_into(t, x, u, p, out):
     """A zero output (the default zero feedforward), or the dynamics of a static system (``out`` empty)."""
     for i in range(out.size):
         out[i] = 0.0
-
-
-@njit(cache=True)
-def accumulate(h, t_final, s, comp, out):
-    """Neumaier-compensated running sum (the twin of ``nqcs.timing._accumulate_py``).
-
-    Writes the instants ``<= t_final`` into ``out``; returns ``(count, s, comp, k)`` with
-    ``k`` the number of intervals consumed.
-    """
-    t = s + comp
-    k = 0
-    n = 0
-    while k < h.size and t <= t_final:
-        out[n] = t
-        n += 1
-        hk = h[k]
-        tnew = s + hk
-        if abs(s) >= abs(hk):
-            comp += (s - tnew) + hk
-        else:
-            comp += (hk - tnew) + s
-        s = tnew
-        t = s + comp
-        k += 1
-    return n, s, comp, k
 
 
 # -- linear closed loops (every piece a LinearMap): P = (Ap, Bp, Cp, Ar, Br, Cr, Nf, Ac, Bc, Cc, Dc, dims) ----

@@ -110,7 +110,7 @@ def _bad(x, max_norm):
     return m > max_norm
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _quantize(kind, n_err, rng_m, mu, z, lo, hi, out):
     """``mu qbar(z / mu)`` of z[lo:hi] into out[lo:hi]; returns saturation (eq 6, Assumption 4)."""
     d = hi - lo
@@ -174,7 +174,7 @@ def _quantize_user(hq, nd, rng_m, mu, z, lo, hi, out, HP):
     return sat
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _store(i_row, t, j, x, zhat, z, mask, mu, taus, kap, bb, m_all, R_t, R_j, R_x, R_zh, R_e, R_z, R_mu, R_tau,
            R_kap, R_b, R_m):
     R_t[i_row] = t
@@ -320,7 +320,10 @@ _B1, _B3, _B4, _B5, _B6 = 35 / 384, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84
 _E1, _E3, _E4, _E5, _E6, _E7 = -71 / 57600, 71 / 16695, -71 / 1920, 17253 / 339200, -22 / 525, 1 / 40
 
 
-@njit(inline="always")
+# rk45, _store and _quantize are called, not inlined: the kernel is about 15 % faster to compile (the two
+# cached ones are compiled once for every family), and with borrowed arrays a call counts no references, so the
+# run time is unchanged (measured: the paper's case, events-only and full storage, RK4 and RK45)
+@njit(nogil=True)
 def rk45(rhs, P, mask, t0, t1, x, zhat, hbox, rtol, atol, max_step, max_norm, K, xt, xn, z, cin):
     """Integrate from ``t0`` to exactly ``t1``; ``hbox[0]``: the step carried across events (NaN: choose one).
 
@@ -471,7 +474,8 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     # a point is stored at the start, after every flow and after every jump (three call sites);
     # z is recomputed only when (t, x, zhat) changed since the last time (z_ok). The three sites
     # stay written out: a helper cannot be inlined here (the family wrappers call this function
-    # with *args, which numba's inliner refuses), and a called helper doubled the run time.
+    # with *args, which numba's inliner refuses), and a called helper doubled the run time (before the
+    # arrays were borrowed; not measured since).
     sig(t, x, zhat, mask, P, z, cin)
     # zhat0 = "exact" arrives as NaN: the held outputs take the live ones, then u_c and u_f are computed from
     # them here, with this engine's own arithmetic, so that e(0, 0) = 0 exactly (not to rounding)
