@@ -121,3 +121,14 @@ def test_a_repeated_seed_follows_the_scenario_files_rule():
     # over different parameters or initial states a seed may repeat (common random numbers)
     df = nqcs.simulate_batch(build(), 0.3, xp0=[[1.0, 0.0], [0.5, 0.0]], xr0=[0.0, 0.0], seeds=[1, 1], workers=1)
     assert list(df["status"]) == ["success", "success"]
+
+
+def test_the_method_and_its_tolerances_reach_every_run():
+    sysm = build()
+    kw = dict(xp0=[1.0, 0.0], xr0=[0.0, 0.0], method="rk45", rtol=1e-7, atol=1e-9)
+    df = nqcs.simulate_batch(sysm, 0.5, seeds=[3, 4], workers=1, **kw)
+    for seed, row in zip([3, 4], df.itertuples()):
+        res = nqcs.simulate(sysm, 0.5, seed=seed, **kw)
+        assert row.final_tracking_error == res.tracking_error_norm()[-1]
+    with pytest.raises(ValueError, match="unknown method 'euler'"):
+        nqcs.simulate_batch(sysm, 0.5, xp0=[1.0, 0.0], xr0=[0.0, 0.0], method="euler", workers=1)

@@ -85,6 +85,11 @@ def _errors(text):
      "networks[1].timing.delay_max = 0.02: must not exceed interval_max = 0.01"),
     (("horizon = 1.0", "horizon = -1.0"), "simulation.horizon = -1.0: input should be greater than 0"),
     (("horizon = 1.0", "horizn = 1.0"), "simulation.horizn: unknown key 'horizn'; did you mean 'horizon'?"),
+    (("horizon = 1.0", "horizon = 1.0\nmethod = \"euler\""), "simulation.method = 'euler': input should be 'rk4', "
+                                                                "'rk45' or 'dop853'"),
+    (("horizon = 1.0", "horizon = 1.0\nmax_step = inf"), "simulation.max_step: max_step=inf must be positive and finite"),
+    (("horizon = 1.0", "horizon = 1.0\nmethod = \"rk45\"\nrtol = 0.0"), "simulation.rtol = 0.0: input should be "
+                                                                          "greater than 0"),
     (("name = \"y\", signals", "name = \"y\", sigals"), "networks[0].nodes[0].sigals: unknown key 'sigals'; did "
                                                        "you mean 'signals'?"),
     (("law = \"constant\", interval_max = 0.05, delay_max = 0.01 }\nnodes = [{ name = \"y\"",
@@ -575,3 +580,19 @@ def test_sibling_modules_of_the_same_name_in_two_folders_are_each_their_own(tmp_
     (tmp_path / "one" / "b.toml").write_text(PEND.replace("MOD", "broken_nqcs"))
     with pytest.raises(ScenarioError, match=r"cannot import it \(RuntimeError: no licence\)"):
         load_scenario(tmp_path / "one" / "b.toml")
+
+
+def test_a_scenario_chooses_the_integration_method_and_its_tolerances(tmp_path):
+    """``[simulation] method/rtol/atol`` reach the run exactly as the same arguments of nqcs.simulate do."""
+    text = BASE.replace("horizon = 1.0", 'horizon = 1.0\nmethod = "rk45"\nrtol = 1e-7\natol = 1e-9')
+    f = tmp_path / "s.toml"
+    f.write_text(text)
+    sc, sysm = parse_scenario(text, "s.toml")
+    assert (sc.simulation.method, sc.simulation.rtol, sc.simulation.max_step) == ("rk45", 1e-7, None)
+    summary = run_scenario(f, tmp_path / "run")
+    saved = nqcs.load(tmp_path / "run" / summary["runs"][0]["file"])
+    assert saved.meta["method"] == "rk45" and saved.meta["rtol"] == 1e-7 and saved.meta["max_step"] == math.inf
+    direct = nqcs.simulate(sysm, 1.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0], seed=0, method="rk45", rtol=1e-7, atol=1e-9)
+    assert np.array_equal(saved.x_p[-1], direct.x_p[-1])
+    rk4 = nqcs.simulate(sysm, 1.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0], seed=0)
+    assert not np.array_equal(saved.x_p[-1], rk4.x_p[-1])          # the option was not ignored

@@ -388,3 +388,29 @@ def test_a_worker_builds_each_model_once_and_chunks_carry_their_points(monkeypat
     rows = [row for c in chunks for row in runner.run_chunk(c)]
     assert len(rows) == 24 and len(built) == 6                 # six points: six models for 24 runs
     assert {r["status"] for r in rows} == {"success"}
+
+
+def test_a_method_axis_runs_each_row_with_its_method(tmp_path):
+    """``simulation.method`` (and rtol) reach every run of a sweep: each row equals nqcs.simulate with them."""
+    import copy
+
+    from nqcs.scenario import parse_scenario_doc
+
+    base = copy.deepcopy(SCENARIO)
+    del base["simulation"]["max_step"]                  # the method's own default (1e-3 for rk4, none for rk45)
+    doc = study(base=base, replicates=1, grid={"simulation.method": ["rk4", "rk45"]})
+    doc["set"] = {"simulation.rtol": 1e-6}
+    sweep(doc, tmp_path / "m.sqlite", workers=1)
+    df = load_study(tmp_path / "m.sqlite").sort_values("point")
+    assert df["simulation.method"].tolist() == ["rk4", "rk45"]
+    errs = []
+    for _, row in df.iterrows():
+        d = copy.deepcopy(base)
+        d["simulation"].update(method=row["simulation.method"], rtol=1e-6)
+        _, sysm = parse_scenario_doc(d, "s")
+        seed = json.loads(row["seed"])
+        res = nqcs.simulate(sysm, 1.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0], method=row["simulation.method"], rtol=1e-6,
+                            seed=np.random.SeedSequence(seed["entropy"], spawn_key=tuple(seed["spawn_key"])))
+        errs.append(res.tracking_error_norm()[-1])
+        assert row["final_tracking_error"] == errs[-1]
+    assert errs[0] != errs[1]

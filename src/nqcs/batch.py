@@ -46,9 +46,9 @@ RESERVED = ("run", "seed", "spawn_key", "status", "message", "engine", "final_tr
 
 def simulate_batch(system: NetworkedSystem | Callable[..., NetworkedSystem], t_final: float, *, xp0, xr0,
                    xc0=None, seeds: Sequence[int] | None = None, params: Sequence[dict] | None = None,
-                   n_runs: int | None = None, workers: int | None = None, max_step: float = 1e-3,
+                   n_runs: int | None = None, workers: int | None = None, max_step: float | None = None,
                    max_norm: float = 1e8, engine: str = "auto", progress: bool = False, chunksize: int | None = None,
-                   seed_root: int = 0):
+                   seed_root: int = 0, method: str = "rk4", rtol: float = 1e-10, atol: float = 1e-12):
     """Run many simulations in parallel; return a pandas DataFrame, one row per run.
 
     Parameters
@@ -74,6 +74,8 @@ def simulate_batch(system: NetworkedSystem | Callable[..., NetworkedSystem], t_f
         Processes (default: all cores; ``1`` runs in this process).
     engine : {"auto", "fast", "reference"}
         As in :func:`nqcs.simulate`.
+    method, max_step, rtol, atol, max_norm
+        As in :func:`nqcs.simulate` (``max_step=None``: 1e-3 for RK4, no bound for the adaptive methods).
     progress : bool
         Show a progress bar (rich).
     seed_root : int
@@ -99,8 +101,8 @@ def simulate_batch(system: NetworkedSystem | Callable[..., NetworkedSystem], t_f
     for name, v in (("workers", workers), ("chunksize", chunksize), ("n_runs", n_runs)):
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1):
             raise ValueError(f"simulate_batch: {name}={v!r} must be a whole number >= 1")
-    probs = check_options(t_final=t_final, max_step=max_step, max_norm=max_norm, engine=engine,
-                          seeds=seeds if seeds is not None else (),
+    probs = check_options(t_final=t_final, max_step=max_step, max_norm=max_norm, engine=engine, method=method,
+                          rtol=rtol, atol=atol, seeds=seeds if seeds is not None else (),
                           run_keys=range(len(seeds or ())))   # repeats: against the runs' inputs, below
     if probs:
         raise ValueError("simulate_batch: " + "; ".join(m for _, m in probs))
@@ -147,7 +149,10 @@ def simulate_batch(system: NetworkedSystem | Callable[..., NetworkedSystem], t_f
     workers = workers or os.cpu_count() or 1
     chunksize = chunksize or max(1, min(256, math.ceil(n / (4 * workers))))
     chunks = [jobs[i:i + chunksize] for i in range(0, n, chunksize)]
-    opts = dict(t_final=float(t_final), max_step=float(max_step), max_norm=float(max_norm), engine=engine,
+    from .simulate import default_max_step
+
+    opts = dict(t_final=float(t_final), max_step=float(default_max_step(method) if max_step is None else max_step),
+                max_norm=float(max_norm), engine=engine, method=method, rtol=float(rtol), atol=float(atol),
                 version=_package_version())
     parallel = workers > 1 and len(chunks) > 1
     if parallel:
@@ -342,7 +347,8 @@ def _run_one(system, job, opts):
     k, (_, seed), p, xp0, xr0, xc0 = job
     sysm, model, memo, model_hash = _prepared(system, p)
     raw, used = simulate_prepared(sysm, model, memo, opts["t_final"], xp0=xp0, xr0=xr0, xc0=xc0, seed=seed,
-                                  max_step=opts["max_step"], max_norm=opts["max_norm"], engine=opts["engine"])
+                                  max_step=opts["max_step"], max_norm=opts["max_norm"], engine=opts["engine"],
+                                  method=opts["method"], rtol=opts["rtol"], atol=opts["atol"])
     row = {"nqcs_version": opts["version"], "model_hash": model_hash}
     E = raw["event_arrays"]
     X = raw["arrays"]["x"]

@@ -6,7 +6,7 @@ A scenario has five tables (see ``examples/*.toml`` for complete files)::
     [system]            # kind = "robot-arms" | "batch-reactor" | "custom"
     [initial]           # xp0, xr0, (xc0)
     [[networks]]        # name, protocol, tau0, [networks.timing], [networks.trigger], [[networks.nodes]]
-    [simulation]        # horizon, max_step, engine, store, seeds, max_norm
+    [simulation]        # horizon, method, max_step, rtol, atol, engine, store, seeds, max_norm
 
 ``load_scenario(path)`` validates everything (pydantic, plus the cross-field rules of the
 model) and raises :class:`ScenarioError` listing every problem with the path of the field
@@ -27,7 +27,7 @@ import platform
 import re
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal, Optional, Union
 
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, ValidationError
@@ -228,7 +228,11 @@ _Num = Annotated[float, BeforeValidator(_a_number)]
 
 class SimulationSpec(_M):
     horizon: _Num = Field(gt=0)
-    max_step: _Num = Field(1e-3, gt=0)
+    method: Literal["rk4", "rk45", "dop853"] = "rk4"
+    # None: the method's default (nqcs.simulate.default_max_step: 1e-3 for rk4, no bound for the adaptive ones)
+    max_step: Optional[_Num] = Field(None, gt=0)
+    rtol: _Num = Field(1e-10, gt=0)
+    atol: _Num = Field(1e-12, gt=0)
     engine: Literal["auto", "fast", "reference"] = "auto"
     store: Union[Literal["full", "events"], Annotated[StrictInt, Field(ge=1)]] = "full"
     seeds: list[Annotated[StrictInt, Field(ge=0)]] = Field(default_factory=lambda: [0], min_length=1)
@@ -812,19 +816,22 @@ def _check_initial(ini: InitialSpec, parts) -> list[str]:
 
 _OPTION_PATHS = {"t_final": "simulation.horizon", "max_step": "simulation.max_step",
                  "max_norm": "simulation.max_norm", "store": "simulation.store", "engine": "simulation.engine",
-                 "seeds": "simulation.seeds"}
+                 "seeds": "simulation.seeds", "method": "simulation.method", "rtol": "simulation.rtol",
+                 "atol": "simulation.atol"}
 
 
 def _check_options(sim: dict) -> list[str]:
     """What ``simulate`` would refuse of the options that validated (``sim``: field -> value): its one definition."""
     from .simulate import check_options
 
-    given = {"t_final": sim.get("horizon", 1.0), "max_step": sim.get("max_step", 1e-3),
+    given = {"t_final": sim.get("horizon", 1.0), "max_step": sim.get("max_step"),
              "max_norm": sim.get("max_norm", 1e8), "store": sim.get("store", "full"),
-             "engine": sim.get("engine", "auto"),
+             "engine": sim.get("engine", "auto"), "method": sim.get("method", "rk4"),
+             "rtol": sim.get("rtol", 1e-10), "atol": sim.get("atol", 1e-12),
              "seeds": list(sim.get("seeds", ()))}
     have = {"t_final": "horizon" in sim, "max_step": "max_step" in sim, "max_norm": "max_norm" in sim,
-            "store": "store" in sim, "engine": "engine" in sim}
+            "store": "store" in sim, "engine": "engine" in sim, "method": "method" in sim, "rtol": "rtol" in sim,
+            "atol": "atol" in sim}
     errs = []
     for name, msg in check_options(**given):
         if not have.get(name, True):
@@ -1133,14 +1140,19 @@ def run_scenario(path, out, *, progress=None, echo=None, overwrite: bool = False
         _clear_out(out, present, keep=path)
         finish("running")
         write_text(out / "scenario.toml", text)
-        write_json(out / "resolved.json", sc.model_dump(mode="json"), default=str)
+        resolved = sc.model_dump(mode="json")
+        if resolved["simulation"]["max_step"] is None and sim.method == "rk4":   # the value the run uses
+            from .simulate import default_max_step
+
+            resolved["simulation"]["max_step"] = default_max_step("rk4")
+        write_json(out / "resolved.json", resolved, default=str)
         meta["versions"] = _versions()
         finish("running")
         for k, seed in enumerate(sim.seeds):
             cb = (lambda t, k=k: progress(k, t)) if progress else None
             res = simulate(system, sim.horizon, xp0=sc.initial.xp0, xr0=sc.initial.xr0, xc0=sc.initial.xc0,
-                           seed=seed, max_step=sim.max_step, engine=sim.engine, store=sim.store, max_norm=sim.max_norm,
-                           progress=cb)
+                           seed=seed, method=sim.method, max_step=sim.max_step, rtol=sim.rtol, atol=sim.atol,
+                           engine=sim.engine, store=sim.store, max_norm=sim.max_norm, progress=cb)
             f = res.save(out / "results" / f"seed_{seed}.npz")
             s = res.summary()
             s.update(seed=seed, file=str(f.relative_to(out)), engine=res.meta["engine"],

@@ -218,15 +218,17 @@ def simulate(system: NetworkedSystem, t_final: float, *, xp0, xr0, xc0=None, zha
 
 
 def simulate_prepared(system, model, memo, t_final, *, xp0, xr0, xc0=None, seed=None, max_step=1e-3,
-                      max_norm=1e8, engine="auto"):
+                      max_norm=1e8, engine="auto", method="rk4", rtol=1e-10, atol=1e-12):
     """One run of an already compiled ``model`` keeping only the end points (used by :mod:`nqcs.batch`).
 
     ``memo`` (a dict owned by the caller) keeps what does not change between runs of
     the same model: the compiled engine's packing and the schedules of timing laws
-    that draw no random numbers. Returns ``(raw arrays, engine used)``.
+    that draw no random numbers. ``max_step=None``: the method's default. Returns
+    ``(raw arrays, engine used)``.
     """
+    max_step = default_max_step(method) if max_step is None else float(max_step)
     raw, used, _ = _run(model, memo, float(t_final), xp0=xp0, xr0=xr0, xc0=xc0, zhat0="exact", seed=seed,
-                        method="rk4", max_step=max_step, rtol=1e-10, atol=1e-12, max_norm=max_norm,
+                        method=method, max_step=max_step, rtol=float(rtol), atol=float(atol), max_norm=max_norm,
                         progress=None, engine=engine, store_every=0)
     return raw, used
 

@@ -45,7 +45,8 @@ def bisect_point(ctx, doc, ss) -> dict:
         sc, system = parse_scenario_doc(scaled(doc, idx, s), "scenario", base_dir=ctx["base_dir"])
         sim = sc.simulation
         res = simulate(system, sim.horizon, xp0=sc.initial.xp0, xr0=sc.initial.xr0, xc0=sc.initial.xc0,
-                       seed=ss, max_step=sim.max_step, max_norm=sim.max_norm, engine=sim.engine, store="full")
+                       seed=ss, method=sim.method, max_step=sim.max_step, rtol=sim.rtol, atol=sim.atol,
+                       max_norm=sim.max_norm, engine=sim.engine, store="full")
         metric = tracking_metric(res, m["window"])
         evals.append([float(s), metric, res.status])
         return metric <= m["track_tol"]

@@ -144,9 +144,9 @@ def warm_up(chunk) -> None:
     try:
         sc, system, model, memo, _ = prepared(ctx, doc, r["model_key"])
         sim = sc.simulation
-        simulate_prepared(system, model, memo, min(sim.horizon, sim.max_step), xp0=sc.initial.xp0,
+        simulate_prepared(system, model, memo, min(sim.horizon, sim.max_step or 1e-3), xp0=sc.initial.xp0,
                           xr0=sc.initial.xr0, xc0=sc.initial.xc0, seed=0, max_step=sim.max_step,
-                          max_norm=sim.max_norm, engine=sim.engine)
+                          max_norm=sim.max_norm, engine=sim.engine, method=sim.method, rtol=sim.rtol, atol=sim.atol)
     except KeyboardInterrupt:
         raise
     except BaseException:  # noqa: BLE001 - the run itself reports what is wrong (in a worker), a sys.exit() too
@@ -160,7 +160,7 @@ def _simulate(ctx, doc, model_key, ss, fp=None) -> dict:
     ini, sim = doc.get("initial", {}), sc.simulation
     raw, used = simulate_prepared(system, model, memo, sim.horizon, xp0=ini.get("xp0"), xr0=ini.get("xr0"),
                                   xc0=ini.get("xc0"), seed=ss, max_step=sim.max_step, max_norm=sim.max_norm,
-                                  engine=sim.engine)
+                                  engine=sim.engine, method=sim.method, rtol=sim.rtol, atol=sim.atol)
     res = _build_result(model, raw, {"t_final": float(sim.horizon)})
     out = {"status": res.status, "message": res.message, "engine": used, "model_hash": mhash,
            "warnings": ",".join(w["code"] for w in res.warnings)}
