@@ -131,6 +131,12 @@ def test_export_refuses_to_write_over_the_store_and_over_a_file_without_force(tm
         assert res.exit_code == 2 and "the study store" in res.output, res.output
         res = runner.invoke(app, ["sweep", "export", str(store), "--parquet", str(spelling), "--force"])
         assert res.exit_code == 2, res.output
+    # through a symlink: the real store's -wal and -shm are its files too
+    link = tmp_path / "link.sqlite"
+    link.symlink_to(store)
+    for target in (Path(f"{store}-wal"), Path(f"{store}-shm")):
+        res = runner.invoke(app, ["sweep", "export", str(link), "--parquet", str(target), "--force"])
+        assert res.exit_code == 2 and "the study store" in res.output, res.output
     assert_same_rows(load_study(store), before)
     out = tmp_path / "s.parquet"
     assert runner.invoke(app, ["sweep", "export", str(store), "--parquet", str(out)]).exit_code == 0
@@ -336,3 +342,34 @@ def test_a_masp_point_that_does_not_track_at_its_own_T_has_a_status_of_its_own(t
     row = load_study(tmp_path / "m.sqlite").iloc[0]
     assert row["masp_scale"] is None or row["masp_scale"] != row["masp_scale"]
     assert "does not track" in row["message"]
+
+
+def test_a_store_in_a_folder_nobody_may_write_is_read_not_called_damaged(tmp_path):
+    """Read-only media, an archive: SQLite cannot make the WAL store's -shm there; reading needs no write."""
+    import shutil
+
+    folder = tmp_path / "ro"
+    store = folder / "s.sqlite"
+    folder.mkdir()
+    sweep(study(replicates=1), store, workers=1)
+    expected = len(load_study(store))
+    for sfx in ("-wal", "-shm"):              # what a folder copied to read-only media holds: the store alone
+        f = Path(f"{store}{sfx}")
+        if f.exists():
+            assert sfx == "-shm" or f.stat().st_size == 0          # nothing left uncheckpointed
+            f.unlink()
+    code = f"import nqcs; print(len(nqcs.load_study({str(store)!r})))"
+    cmd = [sys.executable, "-c", code]
+    if os.geteuid() == 0:                       # root ignores file modes: drop the capabilities that let it
+        if not shutil.which("setpriv"):
+            pytest.skip("running as root without setpriv: a read-only folder cannot be made")
+        caps = "-dac_override,-dac_read_search"
+        cmd = ["setpriv", f"--bounding-set={caps}", f"--inh-caps={caps}"] + cmd
+    folder.chmod(0o555)
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=120,
+                             env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    finally:
+        folder.chmod(0o755)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == str(expected)

@@ -45,7 +45,8 @@ def export_parquet(store, out, *, force: bool = False):
     from .store import StoreError
 
     store, out = Path(store), Path(out)
-    own = [Path(f"{store}{sfx}") for sfx in ("", "-wal", "-shm", "-journal")]
+    # the store's files under the name it is given and under its real one (a symlink's -wal is not the store's)
+    own = [Path(f"{base}{sfx}") for base in {store, store.resolve()} for sfx in ("", "-wal", "-shm", "-journal")]
     if any(out.resolve() == f.resolve() or (out.exists() and f.exists() and os.path.samefile(out, f)) for f in own):
         raise StoreError(f"--parquet {out}: that is the study store {store} itself (or one of its files); the "
                          "export would overwrite the study. Give another file, e.g. --parquet "

@@ -432,7 +432,21 @@ def _connect_ro(path: Path):
     """A read-only connection (``mode=ro``): reading never changes the file."""
     from urllib.parse import quote
 
+    real = path.resolve()
     try:
-        return sqlite3.connect(f"file:{quote(str(path.resolve()))}?mode=ro", uri=True, timeout=5.0)
+        con = sqlite3.connect(f"file:{quote(str(real))}?mode=ro", uri=True, timeout=5.0)
     except sqlite3.Error as err:
         raise StoreError(f"{path}: cannot open it ({err})") from None
+    try:
+        con.execute("SELECT 1 FROM sqlite_master LIMIT 1").fetchall()
+    except sqlite3.OperationalError as err:
+        # a WAL store in a folder this process cannot write (read-only media, an archive): SQLite cannot make
+        # its -shm file. With no -wal beside it nothing can be writing it, so it is read as immutable.
+        wal = Path(f"{real}-wal")
+        if "readonly" not in str(err).replace(" ", "") or (wal.exists() and wal.stat().st_size > 0):
+            return con                          # locked, damaged, ...: _verify says which
+        con.close()
+        con = sqlite3.connect(f"file:{quote(str(real))}?mode=ro&immutable=1", uri=True, timeout=5.0)
+    except sqlite3.DatabaseError:
+        pass                                    # _verify names what is wrong with the file
+    return con
