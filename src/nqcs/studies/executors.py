@@ -124,6 +124,11 @@ def _stop_pool(ex, clean: bool):
                 p.join(5)
         except (OSError, ValueError, AttributeError, AssertionError):
             pass
+    # the pool's manager thread sees its workers gone and ends: wait for it here, or the interpreter's exit
+    # (SIGTERM: right after this) wakes it through a pipe already closed and prints a traceback
+    manager = getattr(ex, "_executor_manager_thread", None)
+    if manager is not None:
+        manager.join(10)
 
 
 class LocalExecutor(Executor):
