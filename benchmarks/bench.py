@@ -3,7 +3,8 @@
 Run with ``make bench`` (or ``python benchmarks/bench.py --out out/bench``). Every time is
 the median of at least ``--reps`` (default 5) repetitions after a warm-up, measured in this
 one run on this machine; the table prints ratios against the baselines of the same run and
-``results.json`` holds the raw numbers.
+``results.json`` holds the raw numbers. ``benchmarks/ratios.py`` measures the issue-12 ratios alone,
+every case beside the hand-written loop in each round (steadier on a shared machine).
 
 The case: the paper's example, Round-Robin, event-triggered, quantized, 23 time units,
 ``T_i = 0.01``, ``Delta_i = 0.0015`` (RK4, at most 1e-3 per step).
