@@ -33,6 +33,8 @@ GOALS = {  # key: (description, predicate on the results)
     "cached_start": ("cached_start_s <= 2", lambda r: r["cached_start_s"] <= 2),
     "user_compile_cold": ("user_compile_cold_s <= 10", lambda r: r.get("user_compile_cold_s", float("inf")) <= 10),
     "user_compile_cached": ("user_compile_cached_s <= 1", lambda r: r.get("user_compile_cached_s", float("inf")) <= 1),
+    "user_compile_new_model": ("user_compile_new_model_s <= 10 (a new model once nqcs's shared kernel is compiled)",
+                               lambda r: r.get("user_compile_new_model_s", float("inf")) <= 10),
     "lmi_batch_reactor": ("lmi_cold_s <= 5 (batch reactor, both protocols, fresh process)",
                           lambda r: r.get("lmi_cold_s", float("inf")) <= 5),
     "fast_vs_handwritten_13": ("fast_s <= 1.3 x handwritten_numba_s",
@@ -365,12 +367,15 @@ def main(argv=None):
         env = dict(os.environ, NQCS_CACHE_DIR=str(Path(tmp, "cache")),
                    PYTHONPATH=os.pathsep.join([tmp, str(ROOT / "src")]))
         times_u = []
-        for _ in range(2):
+        for k in range(3):
+            if k == 2:      # another model (its damping edited): nqcs's shared kernel is on the machine by now
+                Path(tmp, "benchuser.py").write_text(USER_MODULE.replace("0.1 * x[1]", "0.2 * x[1]"))
             p = subprocess.run([sys.executable, "-c", USER_SNIPPET], capture_output=True, text=True, check=True, env=env)
             times_u.append(float(p.stdout.split()[0]))
-        res["user_compile_cold_s"], res["user_compile_cached_s"] = times_u
+        res["user_compile_cold_s"], res["user_compile_cached_s"], res["user_compile_new_model_s"] = times_u
         raw["user_compile_s"] = times_u
-        log(f"user-function model (pendulum): first process {times_u[0]:.2f} s, second {times_u[1]:.2f} s")
+        log(f"user-function model (pendulum): first process on a fresh cache {times_u[0]:.2f} s (nqcs's shared "
+            f"kernel included), second {times_u[1]:.2f} s, an edited model {times_u[2]:.2f} s")
 
     # Theorem 1's constants from LMIs (issue 11): the batch reactor, both protocols
     try:
@@ -423,7 +428,7 @@ def main(argv=None):
             ("cached_start_s", res["cached_start_s"])]
     rows += [(k, res[k]) for k in ("user_w_s", "user_w_loops_s", "generic_user_s", "rk45_s", "batch_user_1000_s",
                                    "user_compile_cold_s",
-                                   "user_compile_cached_s", "lmi_warm_s", "lmi_cold_s", "hinf_check_s",
+                                   "user_compile_cached_s", "user_compile_new_model_s", "lmi_warm_s", "lmi_cold_s", "hinf_check_s",
                                    "study_10k_local_s", "study_10k_dask_s", "resume_overhead_s") if k in res]
     print()
     print(f"machine: {res['machine']['cores']} cores, {res['machine']['cpu_model']}")

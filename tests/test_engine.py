@@ -217,6 +217,7 @@ def test_a_fallback_to_the_reference_engine_is_checked_with_its_own_memory_estim
     model = compile_model(sysm)
     fast, ref = (sim.memory_estimate(model, 100.0, 0, e)["bytes"] for e in ("fast", "reference"))
     monkeypatch.setattr(sim, "_available_memory", lambda: (fast + ref) / 2 / 0.8)   # enough for fast only
+    monkeypatch.setattr(sim, "_SMALL_RUN", 0.0)                                       # checked however small
     with pytest.warns(nqcs.FallbackWarning), pytest.raises(TooLargeError, match="needs about"):
         nqcs.simulate(sysm, 100.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0], store="events")
 

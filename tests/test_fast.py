@@ -316,6 +316,29 @@ def test_a_kernel_for_user_functions_is_compiled_once_per_machine(tmp_path):
     assert list((tmp_path / "nqcs" / "kernels").glob("nqcs_kernel_*.py"))
 
 
+def test_a_user_module_edited_and_reloaded_gets_a_new_kernel_key(tmp_path, monkeypatch):
+    import importlib
+    import os
+    import sys
+
+    from nqcs.kernels import generated
+
+    (tmp_path / "usermod_hash.py").write_text("G = 1.0\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    mod = importlib.import_module("usermod_hash")
+    try:
+        before = generated._source_hash(["usermod_hash"])
+        assert generated._source_hash(["usermod_hash"]) == before            # unchanged: the same key
+        (tmp_path / "usermod_hash.py").write_text("G = 2.0\n")
+        st = os.stat(tmp_path / "usermod_hash.py")
+        os.utime(tmp_path / "usermod_hash.py", ns=(st.st_atime_ns, st.st_mtime_ns + 10 ** 9))
+        importlib.reload(mod)
+        after = generated._source_hash(["usermod_hash"])
+        assert after != before and generated._source_hash([]) not in (before, after)
+    finally:
+        sys.modules.pop("usermod_hash", None)
+
+
 def test_functions_not_importable_from_another_process_run_in_the_per_process_kernel():
     from nqcs.compile import compile_model, pack
 
@@ -327,7 +350,8 @@ def test_functions_not_importable_from_another_process_run_in_the_per_process_ke
                              networks=[nqcs.Network("n", [nqcs.Node("y", ["yp", "yr"])], T=0.01)])
     pk = pack.prepare(compile_model(s))[3]
     assert "per process" in pk["kernel_cache"] and "not importable" in pk["kernel_cache"]
-    assert pk["kernel"].__module__.startswith("nqcs_kernel_pp")     # built in memory, never written
+    # the model's flow functions are built in memory, never written; the kernel they are called from is shared
+    assert pk["kernel"].rhs.py_func.__module__.startswith("nqcs_kernel_pp")
     r = nqcs.simulate(s, 0.5, xp0=[1.0], xr0=[0.0], engine="fast")
     assert r.meta["engine"] == "fast" and "per process" in r.meta["engine_info"]["kernel_cache"]
 

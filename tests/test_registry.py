@@ -53,6 +53,8 @@ def _cube_nb(t, x, u, p):
 
 
 def test_a_registered_twin_replaces_numbas_own_compile_of_the_python_piece():
+    from nqcs.kernels.indirect import IndirectKernel
+
     # the twin adds p[0][0] = 0.0 (the packed parameter): its use is visible in prepare's packed tuple
     registry.register_twin(_cube, _cube_nb, lambda params: (np.array([0.0]),))
     plant = nqcs.System(n_states=1, n_inputs=1, n_outputs=1, dynamics=_cube,
@@ -60,7 +62,9 @@ def test_a_registered_twin_replaces_numbas_own_compile_of_the_python_piece():
     s = nqcs.NetworkedSystem(plant=plant, controller=nqcs.System.static_gain([[-1.0, 1.0]]),
                              networks=[nqcs.Network("n", [nqcs.Node("y", ["yp", "yr"])], T=0.01)])
     _, _, Q, pk = pack.prepare(compile_model(s))
-    assert np.array_equal(Q[0][0], [0.0])          # the twin's packed parameter, not the user's params
+    # the twin's packed parameter, not the user's params: the first entry of the flow's one float vector
+    # (nqcs.kernels.indirect; the plant dynamics' parameters come first)
+    assert isinstance(pk["kernel"], IndirectKernel) and Q[0] == 0.0
     # the generated, cached kernel calls the twin by name
     path = pk["kernel_cache"].split("cached: ", 1)[1]
     assert "test_registry._cube_nb" in open(path).read() or "_cube_nb" in open(path).read()

@@ -291,8 +291,14 @@ def memory_estimate(model, t_final: float, store_every: int, engine: str = "fast
             "bytes_events_only": n * per_sample + 2 * point}
 
 
+#: A run estimated below this many bytes is not checked against the available memory.
+_SMALL_RUN = 64 * 2.0 ** 20
+
+
 def _check_memory(model, t_final, store_every, engine):
     est = memory_estimate(model, t_final, store_every, engine)
+    if est["bytes"] <= _SMALL_RUN:       # no machine nqcs runs on lacks this: skip reading /proc/meminfo
+        return
     avail = _available_memory()
     if est["bytes"] <= 0.8 * avail:
         return
@@ -409,6 +415,8 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
 
 def _compile_count(kern) -> int:
     """How many times ``kern`` was compiled in this process (loads from numba's disk cache do not count)."""
+    if hasattr(kern, "compile_count"):             # nqcs.kernels.indirect: the shared kernel and its two functions
+        return kern.compile_count()
     stats = getattr(kern, "stats", None)
     if stats is not None and getattr(stats, "cache_path", None):
         return sum(stats.cache_misses.values())

@@ -107,6 +107,40 @@ def _check_output_ignores_input(role: str, s) -> None:
     """
     if s.n_inputs == 0 or isinstance(s.output, LinearMap):
         return
+    key = _probe_key(s)
+    if key is not None and key in _PROBED:
+        return
+    _probe(role, s)
+    if key is not None:
+        if len(_PROBED) > 256:
+            _PROBED.clear()
+        _PROBED.add(key)
+
+
+_PROBED: set = set()    # outputs already probed (function, sizes, parameter values): each is probed once
+
+
+def _probe_key(s):
+    """A key for the probe of ``s``'s output: the function, the sizes and the parameters' values; ``None``
+    (probe every time) when a parameter is not a plain number or a numeric array."""
+    items = []
+    params = s.params if s.params is not None else {}
+    if not isinstance(params, dict):
+        return None
+    for k, v in params.items():
+        if isinstance(v, (bool, int, float)):
+            items.append((k, type(v), v))
+        elif isinstance(v, np.ndarray) and v.dtype.kind in "biuf":
+            items.append((k, v.dtype.str, v.shape, v.tobytes()))
+        else:
+            return None
+    try:
+        return (s.output, s.n_states, s.n_inputs, tuple(items))
+    except TypeError:  # pragma: no cover - an unhashable key
+        return None
+
+
+def _probe(role: str, s) -> None:
     where = f"{role} '{s.name}'"
 
     def y(x, u):

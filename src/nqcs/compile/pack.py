@@ -323,6 +323,14 @@ def prepare(model):
         flow = ("user", [p.dynamics, p.output, r.dynamics, r.output, ff.output, c.dynamics, c.output],
                 [fn for fn, _, _ in twins], [into for _, _, into in twins])
         P = tuple(pr for _, pr, _ in twins) + (dims,)
+        if not pieces:                       # nqcs's own pieces: the shared kernel, the flow through a pointer
+            from ..kernels.generated import blob_params
+
+            bp = blob_params(P[:7])
+            if bp is not None:
+                flow = flow + (bp[1], dims)
+                flow = ("indirect",) + flow[1:]
+                P = bp[0]
     HP = tuple((pc.layout if pc.layout is not None else 0, pc.self_value if pc.self_value is not None else 0)
                for pc in pieces)
     S = np.zeros((N, max([1] + [pc.n_state for pc in pieces if pc.role == "select"])))
@@ -349,7 +357,12 @@ def prepare(model):
                 args = core if pc.self_value is None else (pc.self_value,) + core
             _trial(mod, k, pc, args)
         _hook_trials(mod, pieces, HP, S, n_nodes)
-    kern = mod.kernel
+    if flow[0] == "indirect":
+        from ..kernels.indirect import IndirectKernel
+
+        kern = IndirectKernel(mod.rhs, mod.sig)
+    else:
+        kern = mod.kernel
     I = np.int64  # noqa: E741
     F = np.float64
     packed = dict(

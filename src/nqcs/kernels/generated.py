@@ -1,8 +1,8 @@
 """Kernels for a model's own functions, generated once per machine and cached on disk.
 
 numba caches a kernel only when the functions it calls are compile-time constants reached as
-*module attributes*; a kernel that receives them as arguments is compiled again in every
-process (28-30 s for an inverted pendulum with Python dynamics). So nqcs writes a small module
+*module attributes*; a kernel that receives them as (dispatcher) arguments is compiled again in
+every process (28-30 s for an inverted pendulum with Python dynamics). So nqcs writes a small module
 per combination of functions into a cache folder it owns::
 
     $NQCS_CACHE_DIR/kernels/nqcs_kernel_<hash>.py      (default ~/.cache/nqcs)
@@ -16,6 +16,10 @@ node) index to the user's compiled function. The hash covers the source files of
 involved (the user's, nqcs's kernels, numba's and Python's versions), so an edit to any of them
 gives a new module and a fresh compile; numba's own cache then makes every later process load
 the kernel instead of compiling it.
+
+A model of user functions with nqcs's own pieces gets only its two flow functions here
+(``("indirect", ...)``): they run in the one kernel of :func:`indirect_module`, shared by all such
+models and called through a function pointer (:mod:`nqcs.kernels.indirect`).
 
 Only functions importable as ``module.name`` (or ``module.Class.method``) from another process
 can be cached; for a model with a closure, a lambda or a function defined in ``__main__`` the
@@ -32,7 +36,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["cache_dir", "build_kernel"]
+import numpy as np
+
+__all__ = ["cache_dir", "build_kernel", "indirect_module"]
 
 _LOADED: dict = {}
 
@@ -62,34 +68,49 @@ def _ref(obj):
     return (mod, name), None
 
 
-_HASHES: dict = {}      # (files, their sizes and modification times) -> the hash of their contents
+_HASHES: dict = {}      # (modules, their files' sizes and modification times) -> the hash of their contents
+_OWN: list = []         # the hash of nqcs's own kernel sources, read once per process
+_FILES: dict = {}       # module name -> its source file
 
 
 def _source_hash(modules) -> str:
-    import numba
+    """The hash of what a cached kernel's compiled code depends on besides its own text.
 
-    from .. import __version__
+    nqcs's kernel sources are hashed once per process: the kernel imports the modules this process
+    has loaded, so a file edited on disk after they were imported is not what it runs. A user
+    module's file is checked by size and modification time on every build, so that a module
+    reloaded after an edit (``importlib.reload``, IPython's autoreload) gets a new kernel.
+    """
+    if not _OWN:
+        import numba
 
-    here = Path(__file__).parent
-    files = [here / f for f in ("fast.py", "_nbfuncs.py", "_borrow.py", "generated.py", "../compile/layout.py",
-                                "../compile/pieces.py")]
+        from .. import __version__
+
+        here = Path(__file__).parent
+        h = hashlib.sha256(f"nqcs {__version__} numba {numba.__version__} python {sys.version}".encode())
+        for f in ("fast.py", "_nbfuncs.py", "_borrow.py", "generated.py", "../compile/layout.py",
+                  "../compile/pieces.py"):
+            h.update((here / f).read_bytes())
+        _OWN.append(h.hexdigest())
     mods = sorted(set(modules))
-    srcs = [inspect.getsourcefile(importlib.import_module(mod)) for mod in mods]
-    # read and hashed once per process while no file changes (size and mtime in ns): a run pays a few stats
+    if not mods:
+        return _OWN[0][:24]
+    srcs = []
+    for mod in mods:
+        if mod not in _FILES:
+            _FILES[mod] = inspect.getsourcefile(importlib.import_module(mod))
+        srcs.append(_FILES[mod])
     stamp = []
-    for f in files + [Path(src) for src in srcs if src]:
+    for src in srcs:
         try:
-            st = os.stat(f)
-            stamp.append((str(f), st.st_size, st.st_mtime_ns))
+            st = os.stat(src) if src else None
+            stamp.append((src, st.st_size, st.st_mtime_ns) if st else (src, -1, -1))
         except OSError:
-            stamp.append((str(f), -1, -1))
-    key = (tuple(mods), tuple(srcs), tuple(stamp))
+            stamp.append((src, -1, -1))
+    key = (tuple(mods), tuple(stamp))
     if key in _HASHES:
         return _HASHES[key]
-    h = hashlib.sha256()
-    h.update(f"nqcs {__version__} numba {numba.__version__} python {sys.version}".encode())
-    for f in files:
-        h.update(f.read_bytes())
+    h = hashlib.sha256(_OWN[0].encode())
     for mod, src in zip(mods, srcs):
         h.update(mod.encode())
         h.update(Path(src).read_bytes() if src else b"")
@@ -97,7 +118,7 @@ def _source_hash(modules) -> str:
     return out
 
 
-def _load(text: str, key: str):
+def _load(text: str, key: str, notice=True):
     """Write the module (atomically) if it is new, import it once per process, return it."""
     if key in _LOADED:
         return _LOADED[key]
@@ -110,8 +131,10 @@ def _load(text: str, key: str):
 
         from ..errors import CompileNotice
 
-        warnings.warn(CompileNotice(f"nqcs: compiling a kernel for these functions, once on this machine (about "
-                                    f"10-30 s; later processes load it from {folder})"), stacklevel=6)
+        if notice:
+            what = notice if isinstance(notice, str) else "a kernel for these functions, once on this machine (about 10-30 s"
+            warnings.warn(CompileNotice(f"nqcs: compiling {what}; later processes load it from {folder})"),
+                          stacklevel=6)
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".py")
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
@@ -133,6 +156,7 @@ from numba import njit
 from nqcs.kernels import _nbfuncs as _nbf
 from nqcs.kernels import fast as _fast
 from nqcs.kernels._borrow import borrowed as _b
+from nqcs.compile import params as _pr
 '''
 
 _NO_HOOKS = {"hw": "_fast.no_w", "hphi": "_fast.no_phi", "hgam": "_fast.no_gamma", "hsel": "_fast.no_select",
@@ -151,6 +175,73 @@ def rhs(t, x, zhat, mask, P, dx, z, cin):
     _fast.rhs_with(_self.g0, _self.g1, _self.g2, _self.g3, _self.g4, _self.g5, _self.g6, t, x, zhat, mask, P, dx,
                    z, cin)
 '''
+
+# the closed loop of a model of user functions with nqcs's own pieces: two functions of one fixed signature
+# (nqcs.kernels.indirect), called through a pointer by the kernel compiled once for every such model; the
+# parameters arrive as one float vector B and are rebuilt here (views into B; the layout is this text's)
+_FLOW_INDIRECT = '''
+
+_DIMS = {dims}
+
+
+@njit(cache=_C, inline="always")
+def _q(B):
+    return ({params}_DIMS)
+
+
+@njit(cache=_C)
+def sig(t, x, zhat, mask, B, z, cin):
+    _fast.sig_with(_self.g1, _self.g3, _self.g4, _self.g6, t, x, zhat, mask, _q(B), z, cin)
+
+
+@njit(cache=_C)
+def rhs(t, x, zhat, mask, B, dx, z, cin):
+    _fast.rhs_with(_self.g0, _self.g1, _self.g2, _self.g3, _self.g4, _self.g5, _self.g6, t, x, zhat, mask, _q(B), dx,
+                   z, cin)
+'''
+
+
+def blob_params(P):
+    """``(B, expressions)``: the generic flow's seven packed parameters as one float vector ``B`` and the
+    text that rebuilds each from it, or ``None`` when a value is not a float, a float array, a bool or a
+    string (a typed dict, an integer array: the model then gets a kernel of its own)."""
+    from ..compile.params import PREFIX
+
+    vals, exprs = [], []
+    off = 0
+    for p in P:
+        if not isinstance(p, tuple):
+            return None
+        items = []
+        for v in p:
+            if isinstance(v, (bool, np.bool_)):
+                items.append(repr(bool(v)))
+            elif isinstance(v, str):
+                items.append(repr(v))
+            elif isinstance(v, float):
+                vals.append(np.array([v]))
+                items.append(f"B[{off}]")
+                off += 1
+            elif isinstance(v, np.ndarray) and v.dtype == np.float64 and v.ndim >= 1:
+                vals.append(v.ravel())
+                n = v.size
+                sl = f"B[{off}:{off + n}]"
+                items.append(sl if v.ndim == 1 else f"{sl}.reshape({tuple(int(d) for d in v.shape)!r})")
+                off += n
+            elif isinstance(v, (int, np.integer)):
+                items.append(repr(int(v)))               # a constant of the text (a params tuple's placeholder)
+            else:
+                return None
+        cls = type(p).__name__
+        if cls.startswith(PREFIX):
+            exprs.append(f"_pr.{cls}({', '.join(items)})")
+        elif type(p) is tuple:
+            exprs.append(f"({', '.join(items)}{',' if len(items) == 1 else ''})")
+        else:
+            return None
+    B = np.concatenate(vals) if vals else np.zeros(0)
+    return np.ascontiguousarray(B, dtype=np.float64), exprs
+
 
 #: the seven callables of the generic flow, in the order of ``flow[1]`` (the names of ``nqcs-shape`` errors)
 _ROLES = ("plant dynamics", "plant output", "reference dynamics", "reference output", "feedforward output",
@@ -280,18 +371,25 @@ def build_kernel(flow, pieces=()):
         for k, (py, nb, into) in enumerate(zip(flow[1], flow[2], flow[3])):
             refs.add(f"f{k}", py, nb)
             body.append((_INTO if into else _RETURNS).format(k=k, role=_ROLES[k]))
-        body.append(_FLOW_USER)
+        if flow[0] == "indirect":
+            exprs, dims = flow[4], flow[5]
+            body.append(_FLOW_INDIRECT.format(dims=repr(tuple(int(d) for d in dims)),
+                                              params="".join(e + ", " for e in exprs)))
+        else:
+            body.append(_FLOW_USER)
     for k, p in enumerate(pieces):
         refs.add(f"u{k}", p.fn, p.fn if hasattr(p.fn, "py_func") else None)
-    body += _hooks(pieces)
-    body.append(_KERNEL)
+    if flow[0] != "indirect":
+        body += _hooks(pieces)
+        body.append(_KERNEL)
     cached = not refs.inject
     head = [_HEADER] + [f"import {m} as {a}" for m, a in refs.imports.items()]
     text = "\n".join(head + ["", f"_C = {cached}", "_self = sys.modules[__name__]"] + refs.lines + body)
     if cached:
         key = hashlib.sha256((_source_hash(refs.modules) + text).encode()).hexdigest()[:24]
         try:
-            mod = _load(text, key)
+            mod = _load(text, key, notice="the functions of this model, once on this machine (a few seconds"
+                        if flow[0] == "indirect" else True)
             return mod, f"cached: {mod.__file__}"
         except OSError as err:
             note = f"per process (not cached): cannot write to {cache_dir()}: {err}"
@@ -309,3 +407,21 @@ def build_kernel(flow, pieces=()):
         exec(compile(text, f"<{name}>", "exec"), mod.__dict__)  # noqa: S102 - nqcs's own generated text
         _PP[pkey] = (mod, tuple(refs.inject.values()))        # the objects kept alive: their ids are the key
     return _PP[pkey][0], note
+
+
+_INDIRECT = '''
+
+@njit(cache=True, nogil=True)
+def kernel(rhs, sig, P, HP, S, n_p, n_r, mask, x, zhat, mu, opts, tab, sched, R, E, underflow, info):
+    # rhs and sig arrive as function pointers (nqcs.kernels.indirect): this kernel is compiled once for all models
+    return _fast._kernel_body(rhs, sig, _fast.no_w, _fast.no_phi, _fast.no_gamma, _fast.no_select, _fast.no_quant,
+                              _b(P), HP, S, n_p, n_r, mask, x, zhat, mu, opts, tab, sched, R, E, underflow, info)
+'''
+
+
+def indirect_module():
+    """The module of the kernel shared by every model of user functions (:mod:`nqcs.kernels.indirect`):
+    generated, keyed by nqcs's kernel sources like the others, and compiled once per machine."""
+    text = "\n".join([_HEADER, "", "_C = True", "_self = sys.modules[__name__]", _INDIRECT])
+    key = hashlib.sha256((_source_hash([]) + text).encode()).hexdigest()[:24]
+    return _load(text, key, notice="nqcs's kernel for models of user functions, once on this machine (about 20 s")

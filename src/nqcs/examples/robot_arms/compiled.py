@@ -32,8 +32,8 @@ def register(py):
         ok = (p.dynamics is py.arms_dynamics and p.output is py.arms_output and r.dynamics is py.arms_dynamics
               and r.output is py.arms_output and c.output is py.controller_output and c.n_states == 0
               and ff.output is py.feedforward_output
-              and all(np.array_equal(np.asarray(s_.params[k]), np.asarray(p.params[k]))
-                      for s_ in (r, c, ff) for k in ("a", "b", "c")))
+              and all(s_.params is p.params or all(np.array_equal(np.asarray(s_.params[k]), np.asarray(p.params[k]))
+                                                    for k in ("a", "b", "c")) for s_ in (r, c, ff)))
         return ok and (bool(model.mask[10] and model.mask[11]) == networked_uc)
 
     register_flow("robot-arms", lambda m: is_arms(m, True), _twins.arms_rhs, _twins.arms_signals,

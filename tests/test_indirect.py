@@ -1,0 +1,133 @@
+"""The shared kernel for models of user functions (nqcs.kernels.indirect): the flow through a pointer.
+
+A model whose flow is made of user functions and whose pieces are nqcs's own runs in one kernel
+compiled once per machine; each model compiles only its two small flow functions. Checked here:
+the answers (against the fused robot-arm twin and the reference engine), that models of different
+sizes share the one compiled kernel, that new parameter values need no compile, and the packing of
+parameters into one float vector.
+"""
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+
+import numpy as np
+
+import nqcs
+from helpers import assert_same
+from nqcs.compile import compile_model, pack
+from nqcs.examples import robot_arms as ra
+from nqcs.kernels.generated import blob_params, indirect_module
+from nqcs.kernels.indirect import IndirectKernel
+
+
+# -- the robot arms (Section V) as a user writes them, independent of nqcs.examples.robot_arms._twins --------
+def arms_f(t, x, u, p):
+    a, b, c = p["a"], p["b"], p["c"]
+    dq1, dq2 = x[0] - x[2], x[1] - x[3]
+    return np.array([x[1], -a[0] * math.sin(x[0]) + b[0, 0] * dq1 + b[0, 1] * dq2 + c[0] * u[0],
+                     x[3], -a[1] * math.sin(x[2]) + b[1, 0] * dq1 + b[1, 1] * dq2 + c[1] * u[1]])
+
+
+def arms_h(t, x, u, p):
+    return x.copy()
+
+
+def arms_ctrl(t, x, u, p):
+    a, c = p["a"], p["c"]
+    out = np.empty(2)
+    for i in range(2):
+        p1, p2, r1, r2 = u[2 * i], u[2 * i + 1], u[4 + 2 * i], u[5 + 2 * i]
+        out[i] = (a[i] * (math.sin(p1) - math.sin(r1)) - (p1 - r1) - (p2 - r2)) / c[i]
+    return out
+
+
+def arms_ff(t, x, u, p):
+    v = p["amp"] * math.sin(p["freq"] * t)
+    return np.array([v, v])
+
+
+def user_arms(sysm):
+    pr = ra.Params()
+    params = {"a": np.array(pr.a), "b": np.array(pr.b), "c": np.array(pr.c), "amp": pr.uf_amplitude,
+              "freq": pr.uf_frequency, "label": "arms", "linear": False}
+    plant = nqcs.System(4, 2, 4, dynamics=arms_f, output=arms_h, params=params, name="arms (user)")
+    ctrl = nqcs.System(0, 8, 2, output=arms_ctrl, params=params, name="controller (user)")
+    ff = nqcs.System(0, 4, 2, output=arms_ff, params=params, name="feedforward (user)")
+    return nqcs.NetworkedSystem(plant=plant, controller=ctrl, networks=sysm.networks, feedforward=ff)
+
+
+def pend_f(t, x, u, p):
+    return np.array([x[1], p["g"] * math.sin(x[0]) - 0.1 * x[1] + u[0]])
+
+
+def pend_h(t, x, u, p):
+    return np.array([x[0], x[1]])
+
+
+def pendulum(g):
+    plant = nqcs.System(2, 1, 2, dynamics=pend_f, output=pend_h, params={"g": g})
+    net = nqcs.Network("n", [nqcs.Node("p", ["yp[0]", "yr[0]"]), nqcs.Node("v", ["yp[1]", "yr[1]"])], T=0.01,
+                       trigger=nqcs.PaperETM(gamma=4.0, rho=0.5, lambda_bar=0.5))
+    return nqcs.NetworkedSystem(plant=plant, controller=nqcs.System.static_gain([[-20.0, -8.0, 20.0, 8.0]]),
+                                networks=[net])
+
+
+def _kernel(sysm):
+    return pack.prepare(compile_model(sysm))[3]["kernel"]
+
+
+def test_the_arms_written_as_user_functions_run_in_the_shared_kernel_and_equal_the_fused_twin():
+    sysm = ra.build("rr", "event", T=0.01, Delta=0.0015, w_reading="eq-33")
+    user = user_arms(sysm)
+    assert isinstance(_kernel(user), IndirectKernel)
+    assert not isinstance(_kernel(sysm), IndirectKernel)          # the example keeps its fused flow map
+    kw = dict(xp0=ra.XP0, xr0=ra.XR0, max_step=1e-3)
+    fused = nqcs.simulate(sysm, 2.0, engine="fast", **kw)
+    got = nqcs.simulate(user, 2.0, engine="fast", **kw)
+    assert got.transmissions.tolist() == fused.transmissions.tolist() and got.transmissions.sum() > 0
+    assert np.array_equal(got.event_transmitted, fused.event_transmitted)
+    np.testing.assert_allclose(got.x_p, fused.x_p, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got.z, fused.z, rtol=0, atol=1e-12)
+    assert_same(got, nqcs.simulate(user, 2.0, engine="reference", **kw))
+
+
+def test_models_of_different_sizes_share_one_compiled_kernel():
+    sysm = ra.build("tod", "event", T=0.01, Delta=0.001, w_reading="eq-33")
+    kw = dict(xp0=ra.XP0, xr0=ra.XR0, max_step=1e-3)
+    a = nqcs.simulate(user_arms(sysm), 1.0, engine="fast", **kw)                    # 8 states, 2 networks
+    b = nqcs.simulate(pendulum(9.81), 1.0, xp0=[0.5, 0.0], xr0=[0.0, 0.0], engine="fast")   # 2 states, 1 network
+    kern = indirect_module().kernel
+    assert len(kern.overloads) == 1                                # one signature: both ran in the same code
+    assert a.meta["engine"] == b.meta["engine"] == "fast"
+    assert_same(b, nqcs.simulate(pendulum(9.81), 1.0, xp0=[0.5, 0.0], xr0=[0.0, 0.0], engine="reference"))
+
+
+def test_new_parameter_values_run_without_a_compile():
+    kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0])
+    first = nqcs.simulate(pendulum(9.81), 1.0, engine="fast", **kw)
+    k2 = _kernel(pendulum(3.0))
+    before = k2.compile_count()
+    second = nqcs.simulate(pendulum(3.0), 1.0, engine="fast", **kw)
+    assert not second.meta["engine_info"]["kernel_compiled_now"] and k2.compile_count() == before
+    assert len(k2.rhs.overloads) == 1
+    assert not np.allclose(first.x_p[-1], second.x_p[-1])              # the new g is the one simulated
+    assert_same(second, nqcs.simulate(pendulum(3.0), 1.0, engine="reference", **kw))
+
+
+def test_parameters_are_packed_into_one_float_vector_and_rebuilt_by_the_text():
+    from nqcs.compile.params import params_tuple
+
+    pt = params_tuple({"g": 2, "M": np.arange(6.0).reshape(2, 3), "flag": True, "name": "x", "v": [1.0, 2.0]})
+    B, exprs = blob_params((pt, (np.zeros(0),), (np.eye(2), np.ones((2, 1)))))
+    assert B.tolist() == [2.0, 0, 1, 2, 3, 4, 5, 1.0, 2.0, 1, 0, 0, 1, 1, 1]
+    assert exprs[0] == f"_pr.{type(pt).__name__}(B[0], B[1:7].reshape((2, 3)), True, 'x', B[7:9])"
+    assert exprs[1] == "(B[9:9],)"
+    assert exprs[2] == "(B[9:13].reshape((2, 2)), B[13:15].reshape((2, 1)))"
+    ns = {"B": B, "_pr": __import__("nqcs.compile.params", fromlist=["x"])}
+    rebuilt = eval(exprs[0], ns)                                      # noqa: S307 - the text nqcs writes
+    assert rebuilt.f0 == 2.0 and rebuilt.f1.tolist() == pt.f1.tolist() and rebuilt.f4.tolist() == [1.0, 2.0]
+    # what one float vector cannot hold: the model keeps a kernel of its own
+    assert blob_params(({"g": 1.0},)) is None                          # a typed dict (computed keys)
+    assert blob_params(((np.arange(3),),)) is None                     # an integer array
+    assert blob_params((namedtuple("Other", "a")(1.0),)) is None       # a tuple class nqcs did not make
