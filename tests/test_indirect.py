@@ -8,6 +8,7 @@ parameters into one float vector.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import namedtuple
 
@@ -17,7 +18,7 @@ import nqcs
 from helpers import assert_same
 from nqcs.compile import compile_model, pack
 from nqcs.examples import robot_arms as ra
-from nqcs.kernels.generated import blob_params, indirect_module
+from nqcs.kernels.generated import blob_params, blob_pieces, indirect_module
 from nqcs.kernels.indirect import IndirectKernel
 
 
@@ -103,6 +104,42 @@ def test_models_of_different_sizes_share_one_compiled_kernel():
     assert_same(b, nqcs.simulate(pendulum(9.81), 1.0, xp0=[0.5, 0.0], xr0=[0.0, 0.0], engine="reference"))
 
 
+def test_user_pieces_of_every_kind_run_in_the_same_shared_kernel():
+    import dataclasses
+
+    import user_pieces as U
+    from helpers import linear_loop
+
+    kw = dict(xp0=[1.0, -0.5], xr0=[0.0, 0.0])
+    zoom = nqcs.Zoom(mu0=1.0, omega=0.995)
+    models = [linear_loop(protocol=U.LeastRecent(), trigger=U.EnergyTrigger(0.01)),            # array state
+              linear_loop(protocol=U.SampleCycle(), quantizer=U.GridQuantizer(0.05), zoom=zoom),  # int state
+              linear_loop(trigger=nqcs.PaperETM(gamma=10.0, rho=0.1, lambda_bar=0.5, W=U.example_w,
+                                                phi=U.tracking_phi))]
+    base = linear_loop(trigger=nqcs.PaperETM(gamma=10.0, rho=0.1, lambda_bar=0.5))
+    for m in models:
+        assert isinstance(_kernel(m), IndirectKernel)
+        assert_same(nqcs.simulate(m, 2.0, engine="fast", **kw), nqcs.simulate(m, 2.0, engine="reference", **kw))
+    assert len(indirect_module().kernel.overloads) == 1
+    # a user W equal to WeightedW gives the built-in's decisions (the hook's self and layout are rebuilt right)
+    w = nqcs.WeightedW(0.1)
+    built = nqcs.simulate(dataclasses.replace(base, networks=[dataclasses.replace(
+        base.networks[0], trigger=dataclasses.replace(base.networks[0].trigger, W=w))]), 2.0, engine="fast", **kw)
+    user = nqcs.simulate(models[2], 2.0, engine="fast", **kw)
+    assert np.array_equal(user.event_transmitted, built.event_transmitted)
+    assert 0 < user.event_transmitted[user.event_kind == 0].sum() < (user.event_kind == 0).sum()
+
+
+def test_a_fused_flow_with_a_user_piece_keeps_its_inlined_kernel():
+    import dataclasses
+
+    import user_pieces as U
+
+    sysm = ra.build("rr", "event", T=0.01, Delta=0.0015, w_reading="eq-33")
+    nets = [dataclasses.replace(n, trigger=dataclasses.replace(n.trigger, W=U.example_w)) for n in sysm.networks]
+    assert not isinstance(_kernel(dataclasses.replace(sysm, networks=nets)), IndirectKernel)
+
+
 def test_new_parameter_values_run_without_a_compile():
     kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0])
     first = nqcs.simulate(pendulum(9.81), 1.0, engine="fast", **kw)
@@ -131,3 +168,31 @@ def test_parameters_are_packed_into_one_float_vector_and_rebuilt_by_the_text():
     assert blob_params(({"g": 1.0},)) is None                          # a typed dict (computed keys)
     assert blob_params(((np.arange(3),),)) is None                     # an integer array
     assert blob_params((namedtuple("Other", "a")(1.0),)) is None       # a tuple class nqcs did not make
+
+
+def test_the_pieces_fields_and_layouts_are_packed_into_two_vectors():
+    from nqcs.compile.layout import FIELDS, pack_layout
+    from nqcs.compile.pieces import Piece, self_tuple
+
+    import user_pieces as U
+
+    sysm = pendulum(9.81)
+    lay = pack_layout(sysm.layouts[0])
+    q = Piece("quant", 1, "q", U.GridQuantizer.quantize, self_tuple(U.GridQuantizer(0.05, m=3.0), "q"))
+    w = Piece("w", 0, "w", U.example_w, None, lay)
+    (HB, HI), text = blob_pieces([q, w])
+    assert HB.tolist() == [0.05, 3.0]                                  # GridQuantizer's step and m
+    assert HI.tolist() == np.concatenate([getattr(lay, f) for f in FIELDS]).tolist()
+    src = "\n".join(text)
+    assert f"return _pc.{type(q.self_value).__name__}(HB[0], HB[1])" in src
+    assert "def _l1(HP):" in src and "_lay.PackedLayout(HI[0:" in src and "def _s1" not in src
+
+    @dataclasses.dataclass(frozen=True)
+    class Flags(nqcs.Trigger):
+        on: np.ndarray
+
+        def evaluate(self, z, e, mu, m, kappa, layout):
+            return 1.0
+
+    bad = Piece("gamma", 0, "g", Flags.evaluate, self_tuple(Flags(np.array([True, False])), "g"), lay)
+    assert blob_pieces([bad]) is None                                  # a bool array: a kernel of its own

@@ -323,16 +323,21 @@ def prepare(model):
         flow = ("user", [p.dynamics, p.output, r.dynamics, r.output, ff.output, c.dynamics, c.output],
                 [fn for fn, _, _ in twins], [into for _, _, into in twins])
         P = tuple(pr for _, pr, _ in twins) + (dims,)
-        if not pieces:                       # nqcs's own pieces: the shared kernel, the flow through a pointer
-            from ..kernels.generated import blob_params
+    if flow[0] == "user" or (pieces and flow[0] == "linear"):
+        # the shared kernel (nqcs.kernels.indirect): the flow and the pieces' hooks through function pointers,
+        # compiled once per machine. nqcs's own flows with nqcs's own pieces keep their inlined kernels, and so
+        # does a registered fused flow with user pieces: through a pointer the robot arms' flow ran 1.7x slower
+        # (benchmarks/ratios.py, user_w_s: 2.1x fast_s against 1.3x inlined)
+        from ..kernels.generated import blob_pieces, indirect_params
 
-            bp = blob_params(P[:7])
-            if bp is not None:
-                flow = flow + (bp[1], dims)
-                flow = ("indirect",) + flow[1:]
-                P = bp[0]
-    HP = tuple((pc.layout if pc.layout is not None else 0, pc.self_value if pc.self_value is not None else 0)
-               for pc in pieces)
+        ip, bh = indirect_params(flow[0], P), blob_pieces(pieces)
+        if ip is not None and bh is not None:
+            flow, P = ("indirect", flow, ip[1], bh[1]), ip[0]
+    if flow[0] == "indirect":
+        HP = bh[0]
+    else:
+        HP = tuple((pc.layout if pc.layout is not None else 0, pc.self_value if pc.self_value is not None else 0)
+                   for pc in pieces)
     S = np.zeros((N, max([1] + [pc.n_state for pc in pieces if pc.role == "select"])))
     for pc in pieces:
         if pc.role == "select" and pc.state0 is not None:
@@ -360,7 +365,7 @@ def prepare(model):
     if flow[0] == "indirect":
         from ..kernels.indirect import IndirectKernel
 
-        kern = IndirectKernel(mod.rhs, mod.sig)
+        kern = IndirectKernel((mod.rhs, mod.sig, mod.hw, mod.hphi, mod.hgam, mod.hsel, mod.hq))
     else:
         kern = mod.kernel
     I = np.int64  # noqa: E741

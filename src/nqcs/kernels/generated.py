@@ -157,48 +157,63 @@ from nqcs.kernels import _nbfuncs as _nbf
 from nqcs.kernels import fast as _fast
 from nqcs.kernels._borrow import borrowed as _b
 from nqcs.compile import params as _pr
+from nqcs.compile import pieces as _pc
+from nqcs.compile import layout as _lay
 '''
 
 _NO_HOOKS = {"hw": "_fast.no_w", "hphi": "_fast.no_phi", "hgam": "_fast.no_gamma", "hsel": "_fast.no_select",
              "hq": "_fast.no_quant"}
+_NO_RETURN = {"hw": "0.0", "hphi": "0.0", "hgam": "0.0", "hsel": "np.int64(0)", "hq": "v"}
 _PP: dict = {}          # per-process modules, by their text and the objects injected into them
 
 _FLOW_USER = '''
 
 @njit(inline="always", cache=_C)
-def sig(t, x, zhat, mask, P, z, cin):
+def {sig}(t, x, zhat, mask, P, z, cin):
     _fast.sig_with(_self.g1, _self.g3, _self.g4, _self.g6, t, x, zhat, mask, P, z, cin)
 
 
 @njit(inline="always", cache=_C)
-def rhs(t, x, zhat, mask, P, dx, z, cin):
+def {rhs}(t, x, zhat, mask, P, dx, z, cin):
     _fast.rhs_with(_self.g0, _self.g1, _self.g2, _self.g3, _self.g4, _self.g5, _self.g6, t, x, zhat, mask, P, dx,
                    z, cin)
 '''
 
-# the closed loop of a model of user functions with nqcs's own pieces: two functions of one fixed signature
-# (nqcs.kernels.indirect), called through a pointer by the kernel compiled once for every such model; the
-# parameters arrive as one float vector B and are rebuilt here (views into B; the layout is this text's)
+# the shared kernel's two flow functions (nqcs.kernels.indirect): one fixed signature, called through a pointer;
+# the parameters arrive as one float vector B and are rebuilt here by _q (views into B; the layout is this
+# text's), then the model's flow (its own callables, the linear family or a fused flow map) runs on them
 _FLOW_INDIRECT = '''
-
-_DIMS = {dims}
-
 
 @njit(cache=_C, inline="always")
 def _q(B):
-    return ({params}_DIMS)
+    return {q}
 
 
 @njit(cache=_C)
 def sig(t, x, zhat, mask, B, z, cin):
-    _fast.sig_with(_self.g1, _self.g3, _self.g4, _self.g6, t, x, zhat, mask, _q(B), z, cin)
+    _self._fsig(t, x, zhat, mask, _q(B), z, cin)
 
 
 @njit(cache=_C)
 def rhs(t, x, zhat, mask, B, dx, z, cin):
-    _fast.rhs_with(_self.g0, _self.g1, _self.g2, _self.g3, _self.g4, _self.g5, _self.g6, t, x, zhat, mask, _q(B), dx,
-                   z, cin)
+    _self._frhs(t, x, zhat, mask, _q(B), dx, z, cin)
 '''
+
+
+def indirect_params(kind, P):
+    """``(B, q)``: the packed parameters ``P`` of a flow of ``kind`` (``"user"``, ``"linear"``, ``"fused"``) as
+    one float vector and the expression that rebuilds ``P`` from it; ``None`` when a value cannot go."""
+    if kind == "user":
+        bp, dims = blob_params(P[:7]), P[7]
+        parts = None if bp is None else bp[1]
+    else:
+        flat, dims = (P[:11], P[11]) if kind == "linear" else (P, None)
+        bp = blob_params((tuple(flat),))
+        parts = None if bp is None else [bp[1][0][1:-1].rstrip(",")]
+    if bp is None:
+        return None
+    elems = [e for e in parts if e] + ([repr(tuple(int(d) for d in dims))] if dims is not None else [])
+    return bp[0], "(" + ", ".join(elems) + ("," if len(elems) == 1 else "") + ")"
 
 
 def blob_params(P):
@@ -241,6 +256,58 @@ def blob_params(P):
             return None
     B = np.concatenate(vals) if vals else np.zeros(0)
     return np.ascontiguousarray(B, dtype=np.float64), exprs
+
+
+def blob_pieces(pieces):
+    """``((HB, HI), text)``: the user pieces' ``self`` fields and layouts in one float and one integer vector,
+    and the functions ``_s{k}(HP)``/``_l{k}(HP)`` that rebuild them; ``None`` when a field cannot go (a
+    bool array)."""
+    from ..compile.layout import FIELDS
+
+    fl, it, text = [], [], []
+    nf = ni = 0
+
+    def f_(v):
+        nonlocal nf
+        a = np.asarray(v, dtype=np.float64)
+        fl.append(a.ravel())
+        e = f"HB[{nf}]" if a.ndim == 0 else f"HB[{nf}:{nf + a.size}]"
+        nf += a.size
+        return e if a.ndim <= 1 else f"{e}.reshape({tuple(int(d) for d in a.shape)!r})"
+
+    def i_(v):
+        nonlocal ni
+        a = np.asarray(v, dtype=np.int64)
+        it.append(a.ravel())
+        e = f"HI[{ni}]" if a.ndim == 0 else f"HI[{ni}:{ni + a.size}]"
+        ni += a.size
+        return e if a.ndim <= 1 else f"{e}.reshape({tuple(int(d) for d in a.shape)!r})"
+
+    for k, p in enumerate(pieces):
+        if p.self_value is not None:
+            items = []
+            for v in p.self_value:
+                if isinstance(v, (bool, np.bool_)) or isinstance(v, str):
+                    items.append(repr(bool(v) if not isinstance(v, str) else v))
+                elif isinstance(v, (int, np.integer)):
+                    items.append(i_(v))
+                elif isinstance(v, (float, np.floating)):
+                    items.append(f_(v))
+                elif isinstance(v, np.ndarray) and v.dtype == np.float64:
+                    items.append(f_(v))
+                elif isinstance(v, np.ndarray) and v.dtype == np.int64:
+                    items.append(i_(v))
+                else:
+                    return None
+            text += ["", "", "@njit(cache=_C, inline=\"always\")", f"def _s{k}(HP):", "    HB, HI = HP",
+                     f"    return _pc.{type(p.self_value).__name__}({', '.join(items)})"]
+        if p.layout is not None:
+            items = [i_(getattr(p.layout, f)) for f in FIELDS]
+            text += ["", "", "@njit(cache=_C, inline=\"always\")", f"def _l{k}(HP):", "    HB, HI = HP",
+                     f"    return _lay.PackedLayout({', '.join(items)})"]
+    HB = np.concatenate(fl) if fl else np.zeros(0)
+    HI = np.concatenate(it) if it else np.zeros(0, np.int64)
+    return (np.ascontiguousarray(HB, np.float64), np.ascontiguousarray(HI, np.int64)), text
 
 
 #: the seven callables of the generic flow, in the order of ``flow[1]`` (the names of ``nqcs-shape`` errors)
@@ -300,51 +367,65 @@ class _Refs:
         self.lines.append(f"{name} = _o_{name}" if hasattr(obj, "py_func") else f"{name} = njit(_o_{name})")
 
 
-def _hooks(pieces):
-    """The text of the five hook functions (or aliases of the no-op hooks)."""
+def _hooks(pieces, indirect=False):
+    """The text of the five hook functions (or aliases of the no-op hooks).
+
+    ``indirect``: for the shared kernel (:mod:`nqcs.kernels.indirect`): every hook is a function of its own
+    (no-op ones too), and a piece's ``self`` and layout are rebuilt from the two vectors ``HP = (HB, HI)``
+    by the ``_s{k}``/``_l{k}`` functions of :func:`blob_pieces`.
+    """
     out = []
     by = {r: [(k, p) for k, p in enumerate(pieces) if p.role == r] for r in ("w", "phi", "gamma", "select", "quant")}
 
     def head(name, args, role):
         if not by[role]:
-            out.append(f"{name} = {_NO_HOOKS[name]}")
+            if indirect:
+                out.extend(["", "", "@njit(cache=_C)", f"def {name}({args}):", f"    return {_NO_RETURN[name]}"])
+            else:
+                out.append(f"{name} = {_NO_HOOKS[name]}")
             return False
         out.extend(["", "", "@njit(cache=_C)", f"def {name}({args}):"])
         return True
 
     def me(k, p):
-        return f"HP[{k}][1], " if p.self_value is not None else ""
+        return f"{me_(k)}, " if p.self_value is not None else ""
+
+    def me_(k):
+        return f"_s{k}(HP)" if indirect else f"HP[{k}][1]"
+
+    def lay(k):
+        return f"_l{k}(HP)" if indirect else f"HP[{k}][0]"
 
     if head("hw", "i, e, mu, m, kappa, HP", "w"):
         for k, p in by["w"]:
-            out += [f"    if i == {p.index}:", f"        return float(u{k}({me(k, p)}e, mu, m, kappa, 0, HP[{k}][0]))"]
+            out += [f"    if i == {p.index}:", f"        return float(u{k}({me(k, p)}e, mu, m, kappa, 0, {lay(k)}))"]
         out.append("    return 0.0")
     if head("hphi", "i, z, HP", "phi"):
         for k, p in by["phi"]:
-            out += [f"    if i == {p.index}:", f"        return float(u{k}({me(k, p)}z, HP[{k}][0]))"]
+            out += [f"    if i == {p.index}:", f"        return float(u{k}({me(k, p)}z, {lay(k)}))"]
         out.append("    return 0.0")
     if head("hgam", "i, z, e, mu, m, kappa, HP", "gamma"):
         for k, p in by["gamma"]:
             out += [f"    if i == {p.index}:",
-                    f"        return float(u{k}(HP[{k}][1], z, e, mu, m, kappa, HP[{k}][0]))"]
+                    f"        return float(u{k}({me_(k)}, z, e, mu, m, kappa, {lay(k)}))"]
         out.append("    return 0.0")
     if head("hsel", "i, S, kappa, errs, HP", "select"):
         for k, p in by["select"]:
             out.append(f"    if i == {p.index}:")
             if p.state == "none":
-                out.append(f"        node, _st = u{k}(HP[{k}][1], None, kappa, errs)")
+                out.append(f"        node, _st = u{k}({me_(k)}, None, kappa, errs)")
             elif p.state == "int":
-                out += [f"        node, st = u{k}(HP[{k}][1], np.int64(S[i, 0]), kappa, errs)", "        S[i, 0] = st"]
+                out += [f"        node, st = u{k}({me_(k)}, np.int64(S[i, 0]), kappa, errs)", "        S[i, 0] = st"]
             elif p.state == "float":
-                out += [f"        node, st = u{k}(HP[{k}][1], S[i, 0], kappa, errs)", "        S[i, 0] = st"]
+                out += [f"        node, st = u{k}({me_(k)}, S[i, 0], kappa, errs)", "        S[i, 0] = st"]
             else:
-                out += [f"        node, st = u{k}(HP[{k}][1], S[i, :{p.n_state}].copy(), kappa, errs)",
+                out += [f"        node, st = u{k}({me_(k)}, S[i, :{p.n_state}].copy(), kappa, errs)",
                         f"        for q in range({p.n_state}):", "            S[i, q] = st[q]"]
             out.append("        return np.int64(node)")
         out.append("    return np.int64(0)")
     if head("hq", "nd, v, HP", "quant"):
         for k, p in by["quant"]:
-            out += [f"    if nd == {p.index}:", f"        return _fast.as_f64(u{k}(HP[{k}][1], v))"]
+            out += [f"    if nd == {p.index}:", f"        return _fast.as_f64(u{k}({me_(k)}, v))"]
         out.append("    return v")
     return out
 
@@ -356,30 +437,36 @@ def build_kernel(flow, pieces=()):
     ``("user", python_pieces, compiled, into)``: the model's seven callables (plant dynamics/output,
     reference dynamics/output, feedforward output, controller dynamics/output), their numba
     forms (:func:`nqcs.compile.pack._twin`) and whether each writes into ``out`` (else it returns its
-    value and is wrapped). ``pieces``: :class:`nqcs.compile.pieces.Piece`
+    value and is wrapped); or ``("indirect", one of those, q, piece_text)``: only the seven functions
+    the shared kernel calls through pointers (:mod:`nqcs.kernels.indirect`), ``q`` the expression that
+    rebuilds the flow's parameters from one float vector (:func:`indirect_params`) and ``piece_text``
+    that of :func:`blob_pieces`. ``pieces``: :class:`nqcs.compile.pieces.Piece`
     objects; piece ``k`` is the module's ``u{k}``, called with ``HP[k] = (layout, self)``. The
     module's ``kernel(P, HP, S, *args)`` runs :func:`nqcs.kernels.fast._kernel_body`.
     """
     refs = _Refs()
     body = []
-    if flow[0] == "linear":
-        body += ["rhs = _nbf.linear_rhs", "sig = _nbf.linear_signals"]
-    elif flow[0] == "fused":
-        refs.add("rhs", None, flow[1])
-        refs.add("sig", None, flow[2])
+    indirect = flow[0] == "indirect"
+    inner = flow[1] if indirect else flow
+    rhs, sig = ("_frhs", "_fsig") if indirect else ("rhs", "sig")
+    if inner[0] == "linear":
+        body += [f"{rhs} = _nbf.linear_rhs", f"{sig} = _nbf.linear_signals"]
+    elif inner[0] == "fused":
+        refs.add(rhs, None, inner[1])
+        refs.add(sig, None, inner[2])
     else:
-        for k, (py, nb, into) in enumerate(zip(flow[1], flow[2], flow[3])):
+        for k, (py, nb, into) in enumerate(zip(inner[1], inner[2], inner[3])):
             refs.add(f"f{k}", py, nb)
             body.append((_INTO if into else _RETURNS).format(k=k, role=_ROLES[k]))
-        if flow[0] == "indirect":
-            exprs, dims = flow[4], flow[5]
-            body.append(_FLOW_INDIRECT.format(dims=repr(tuple(int(d) for d in dims)),
-                                              params="".join(e + ", " for e in exprs)))
-        else:
-            body.append(_FLOW_USER)
+        body.append(_FLOW_USER.format(rhs=rhs, sig=sig))
+    if indirect:
+        body.append(_FLOW_INDIRECT.format(q=flow[2]))
     for k, p in enumerate(pieces):
         refs.add(f"u{k}", p.fn, p.fn if hasattr(p.fn, "py_func") else None)
-    if flow[0] != "indirect":
+    if indirect:
+        body += flow[3]                      # _s{k}/_l{k}: each piece's self and layout from HP = (HB, HI)
+        body += _hooks(pieces, indirect=True)
+    else:
         body += _hooks(pieces)
         body.append(_KERNEL)
     cached = not refs.inject
@@ -389,7 +476,7 @@ def build_kernel(flow, pieces=()):
         key = hashlib.sha256((_source_hash(refs.modules) + text).encode()).hexdigest()[:24]
         try:
             mod = _load(text, key, notice="the functions of this model, once on this machine (a few seconds"
-                        if flow[0] == "indirect" else True)
+                        if indirect else True)
             return mod, f"cached: {mod.__file__}"
         except OSError as err:
             note = f"per process (not cached): cannot write to {cache_dir()}: {err}"
@@ -412,10 +499,11 @@ def build_kernel(flow, pieces=()):
 _INDIRECT = '''
 
 @njit(cache=True, nogil=True)
-def kernel(rhs, sig, P, HP, S, n_p, n_r, mask, x, zhat, mu, opts, tab, sched, R, E, underflow, info):
-    # rhs and sig arrive as function pointers (nqcs.kernels.indirect): this kernel is compiled once for all models
-    return _fast._kernel_body(rhs, sig, _fast.no_w, _fast.no_phi, _fast.no_gamma, _fast.no_select, _fast.no_quant,
-                              _b(P), HP, S, n_p, n_r, mask, x, zhat, mu, opts, tab, sched, R, E, underflow, info)
+def kernel(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x, zhat, mu, opts, tab, sched, R, E,
+           underflow, info):
+    # the flow and the hooks arrive as function pointers (nqcs.kernels.indirect): compiled once for all models
+    return _fast._kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, _b(P), _b(HP), S, n_p, n_r, mask, x, zhat, mu,
+                              opts, tab, sched, R, E, underflow, info)
 '''
 
 

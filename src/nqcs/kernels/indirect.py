@@ -2,51 +2,68 @@
 
 A kernel that calls a model's functions directly is specialised on them: numba compiles the whole
 hybrid loop again for every new model (about 20 s, LLVM on the one large loop). Here the loop is
-compiled once per machine for every model whose pieces are nqcs's own (protocols, triggers, W,
-phi, quantizers) and whose flow is made of user functions: it receives the flow as two functions
-of one fixed signature,
+compiled once per machine for every model whose pieces (protocols, triggers, W, phi,
+quantizers) are nqcs's own or written by the user, and whose flow is made of user functions: it receives the
+flow as two functions of one fixed signature,
 
     rhs(t, x, zhat, mask, B, dx, z, cin)       sig(t, x, zhat, mask, B, z, cin)
 
 (numba's first-class function type; a call costs one indirect jump), generated per model in
 :mod:`nqcs.kernels.generated` and compiled in a few seconds, with the model's parameters in one
 float vector ``B`` (values change between runs without a compile; their layout is part of the
-generated text). A model with user pieces, or parameters that are not floats, float arrays, bools
-or strings (a typed dict), keeps a kernel of its own.
+generated text). The five hooks of user pieces (W, phi, triggers, protocols, quantizers) come the
+same way, with each piece's fields and layout in one float and one integer vector (``HP``); a model
+without a piece of some kind gets a no-op hook. A model whose parameters one float vector cannot
+hold (a typed dict for computed keys, integer arrays), or whose flow is nqcs's own (the linear family,
+a registered fused flow map such as the robot arms: inlined, faster), keeps a kernel of its own.
 """
 from __future__ import annotations
 
 import numba
 from numba import types
 
-__all__ = ["IndirectKernel", "RHS_SIG", "SIG_SIG"]
+__all__ = ["IndirectKernel", "SIGNATURES"]
 
 _F1 = types.float64[::1]
+_I1 = types.int64[::1]
 _B1 = types.boolean[::1]
-#: The signatures of the two functions (``void``: they write into ``dx`` and ``z``).
-RHS_SIG = types.void(types.float64, _F1, _F1, _B1, _F1, _F1, _F1, _F1)
-SIG_SIG = types.void(types.float64, _F1, _F1, _B1, _F1, _F1, _F1)
-_RHS_T, _SIG_T = types.FunctionType(RHS_SIG), types.FunctionType(SIG_SIG)
+_S2 = types.float64[:, ::1]
+_H = types.Tuple((_F1, _I1))
+_i, _f = types.int64, types.float64
+#: The signatures of the seven functions, in the kernel's order: the flow (``void``: they write into
+#: ``dx`` and ``z``) and the five hooks of user pieces (``HP = (HB, HI)``: their fields and layouts).
+SIGNATURES = (
+    types.void(_f, _F1, _F1, _B1, _F1, _F1, _F1, _F1),     # rhs(t, x, zhat, mask, B, dx, z, cin)
+    types.void(_f, _F1, _F1, _B1, _F1, _F1, _F1),          # sig(t, x, zhat, mask, B, z, cin)
+    _f(_i, _F1, _F1, _F1, _i, _H),                         # hw(i, e, mu, m, kappa, HP)
+    _f(_i, _F1, _H),                                       # hphi(i, z, HP)
+    _f(_i, _F1, _F1, _F1, _F1, _i, _H),                    # hgam(i, z, e, mu, m, kappa, HP)
+    _i(_i, _S2, _i, _F1, _H),                              # hsel(i, S, kappa, errs, HP)
+    _F1(_i, _F1, _H),                                      # hq(nd, v, HP)
+)
+RHS_SIG, SIG_SIG = SIGNATURES[0], SIGNATURES[1]
+_TYPES = tuple(types.FunctionType(s_) for s_ in SIGNATURES)
 
 
 class IndirectKernel:
-    """``kernel(P, HP, S, *args)`` as the driver calls it: the shared kernel with this model's two functions.
+    """``kernel(P, HP, S, *args)`` as the driver calls it: the shared kernel with this model's seven functions.
 
     The functions and the kernel are compiled (or loaded from numba's cache) at the first call, so that
     ``kernel_compiled_now`` and ``compile_s`` of a result count them.
     """
 
-    def __init__(self, rhs, sig):
-        self.rhs, self.sig = rhs, sig
+    def __init__(self, fns):
+        self.fns = tuple(fns)
+        self.rhs, self.sig = self.fns[0], self.fns[1]
         self._entry = None
 
     def _dispatchers(self):
         from .generated import indirect_module
 
-        return self.rhs, self.sig, indirect_module().kernel
+        return self.fns + (indirect_module().kernel,)
 
     def compile_count(self) -> int:
-        """Compilations (not loads from numba's disk cache) of the three dispatchers in this process."""
+        """Compilations (not loads from numba's disk cache) of the eight dispatchers in this process."""
         n = 0
         for d in self._dispatchers():
             st = d.stats
@@ -55,12 +72,12 @@ class IndirectKernel:
 
     def __call__(self, P, HP, S, *args):
         if self._entry is None:
-            rhs, sig, kern = self._dispatchers()
-            for f, s in ((rhs, RHS_SIG), (sig, SIG_SIG)):
-                if s.args not in f.overloads:
-                    f.compile(s.args)
-            argt = (_RHS_T, _SIG_T) + tuple(numba.typeof(a) for a in (P, HP, S) + args)
+            *fns, kern = self._dispatchers()
+            for f, s_ in zip(fns, SIGNATURES):
+                if s_.args not in f.overloads:
+                    f.compile(s_.args)
+            argt = _TYPES + tuple(numba.typeof(a) for a in (P, HP, S) + args)
             if argt not in kern.overloads:
                 kern.compile(argt)
             self._entry = kern.overloads[argt].entry_point
-        return self._entry(self.rhs, self.sig, P, HP, S, *args)
+        return self._entry(*self.fns, P, HP, S, *args)
