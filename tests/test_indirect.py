@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections import namedtuple
+from pathlib import Path
 
 import numpy as np
 
@@ -196,3 +198,133 @@ def test_the_pieces_fields_and_layouts_are_packed_into_two_vectors():
 
     bad = Piece("gamma", 0, "g", Flags.evaluate, self_tuple(Flags(np.array([True, False])), "g"), lay)
     assert blob_pieces([bad]) is None                                  # a bool array: a kernel of its own
+
+
+# -- found by the adversarial review of the shared kernel: each failed before its fix ---------------------------
+def _pend_module(tmp_path, name, damping):
+    (tmp_path / f"{name}.py").write_text(
+        "import math\nimport numpy as np\n\nDAMP = " + repr(damping) + "\n\n\n"
+        "def f(t, x, u, p):\n    return np.array([x[1], p['g'] * math.sin(x[0]) - DAMP * x[1] + u[0]])\n\n\n"
+        "def h(t, x, u, p):\n    return np.array([x[0], x[1]])\n")
+
+
+def _pend_of(mod):
+    plant = nqcs.System(2, 1, 2, dynamics=mod.f, output=mod.h, params={"g": 9.81})
+    net = nqcs.Network("n", [nqcs.Node("p", ["yp[0]", "yr[0]"]), nqcs.Node("v", ["yp[1]", "yr[1]"])], T=0.01)
+    return nqcs.NetworkedSystem(plant=plant, controller=nqcs.System.static_gain([[-20.0, -8.0, 20.0, 8.0]]),
+                                networks=[net])
+
+
+def test_a_module_edited_on_disk_after_its_import_never_serves_a_later_process_stale_code(tmp_path):
+    import subprocess
+    import sys
+
+    code = ("import sys, pathlib, numpy as np, nqcs\nsys.path.insert(0, {d!r})\n"
+            "if sys.argv[1] == 'first':\n"
+            "    import upoison\n"
+            "    pathlib.Path({d!r}, 'upoison.py').write_text(pathlib.Path({d!r}, 'edited.txt').read_text())\n"
+            "else:\n    import upoison\n"
+            "from test_indirect import _pend_of\n"
+            "kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0])\n"
+            "a = nqcs.simulate(_pend_of(upoison), 1.0, engine='fast', **kw)\n"
+            "b = nqcs.simulate(_pend_of(upoison), 1.0, engine='reference', **kw)\n"
+            "print(upoison.DAMP, float(np.abs(a.x_p - b.x_p).max()))\n").format(d=str(tmp_path))
+    _pend_module(tmp_path, "upoison", 0.9)
+    (tmp_path / "edited.txt").write_text((tmp_path / "upoison.py").read_text())
+    _pend_module(tmp_path, "upoison", 0.1)
+    tests = str(Path(__file__).parent)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([tests, os.environ.get("PYTHONPATH", "")]))
+    out = [subprocess.run([sys.executable, "-c", code, arg], env=env, capture_output=True, text=True, timeout=600,
+                          check=True).stdout.split() for arg in ("first", "second")]
+    # the first process ran the 0.1 it had imported while the file already said 0.9; the second runs the 0.9
+    assert out[0][0] == "0.1" and out[1][0] == "0.9"
+    assert float(out[0][1]) < 1e-9 and float(out[1][1]) < 1e-9           # each equal to the reference engine
+
+
+def test_a_changed_module_global_is_compiled_anew(tmp_path, monkeypatch):
+    import importlib
+
+    _pend_module(tmp_path, "uglobal_ind", 0.1)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    mod = importlib.import_module("uglobal_ind")
+    kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0])
+    first = nqcs.simulate(_pend_of(mod), 1.0, engine="fast", **kw)
+    mod.DAMP = 0.9                                  # numba freezes globals: the key must change with the value
+    second = nqcs.simulate(_pend_of(mod), 1.0, engine="fast", **kw)
+    assert not np.allclose(first.x_p[-1], second.x_p[-1])
+    assert_same(second, nqcs.simulate(_pend_of(mod), 1.0, engine="reference", **kw))
+
+
+@dataclasses.dataclass(frozen=True)
+class EveryOther(nqcs.Trigger):
+    """Keeps a counter in an array field (state where it does not belong, but a user may write it)."""
+
+    cnt: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(1))
+
+    def evaluate(self, z, e, mu, m, kappa, layout):
+        self.cnt[0] += 1.0
+        return 1.0 if self.cnt[0] % 2.0 == 1.0 else -1.0
+
+
+def test_a_piece_writing_its_own_field_starts_every_compiled_run_from_the_prepared_fields():
+    from helpers import linear_loop
+
+    kw = dict(xp0=[1.0, -0.5], xr0=[0.0, 0.0])
+    trig = EveryOther()
+    fast = nqcs.simulate(linear_loop(trigger=trig), 0.3, engine="fast", **kw)
+    again = nqcs.simulate(linear_loop(trigger=trig), 0.3, engine="fast", **kw)
+    assert trig.cnt[0] == 0.0                                   # compiled code never writes into the user's object
+    ref = nqcs.simulate(linear_loop(trigger=EveryOther()), 0.3, engine="reference", **kw)
+    tx = fast.event_transmitted[fast.event_kind == 0]
+    assert tx.tolist()[:4] == [True, False, True, False]        # the first call counts 1: transmit
+    assert np.array_equal(fast.event_transmitted, ref.event_transmitted)
+    assert np.array_equal(again.event_transmitted, fast.event_transmitted)
+
+
+@dataclasses.dataclass(frozen=True)
+class SeededTrigger(nqcs.Trigger):
+    threshold: float
+    seed: int
+
+    def evaluate(self, z, e, mu, m, kappa, layout):
+        return float(e @ e) - self.threshold
+
+
+def test_an_integer_field_beyond_int64_falls_back_naming_it():
+    import pytest
+
+    from helpers import linear_loop
+
+    with pytest.warns(nqcs.FallbackWarning, match="field seed = 9223372036854775808 does not fit a 64-bit"):
+        r = nqcs.simulate(linear_loop(trigger=SeededTrigger(0.02, 2 ** 63)), 0.3, xp0=[1.0, -0.5], xr0=[0.0, 0.0])
+    assert r.meta["engine"] == "reference"
+
+
+def test_a_batch_after_its_params_changed_in_place_runs_the_new_values():
+    P = {"g": 9.81}
+    plant = nqcs.System(2, 1, 2, dynamics=pend_f, output=pend_h, params=P)
+    net = nqcs.Network("n", [nqcs.Node("p", ["yp[0]", "yr[0]"]), nqcs.Node("v", ["yp[1]", "yr[1]"])], T=0.01)
+    s = nqcs.NetworkedSystem(plant=plant, controller=nqcs.System.static_gain([[-20.0, -8.0, 20.0, 8.0]]),
+                             networks=[net])
+    kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0], n_runs=1, workers=1)
+    before = nqcs.simulate_batch(s, 1.0, engine="fast", **kw)["final_tracking_error"].iloc[0]
+    P["g"] = 3.0
+    after = nqcs.simulate_batch(s, 1.0, engine="fast", **kw)["final_tracking_error"].iloc[0]
+    direct = nqcs.simulate(s, 1.0, engine="reference", xp0=[0.5, 0.0], xr0=[0.0, 0.0])
+    assert after != before and after == pytest_approx(float(np.linalg.norm(direct.eta[-1])))
+
+
+def pytest_approx(v):
+    import pytest
+
+    return pytest.approx(v, rel=1e-9, abs=1e-12)
+
+
+def test_a_zero_dimensional_array_parameter_is_its_number():
+    plant = nqcs.System(2, 1, 2, dynamics=pend_f, output=pend_h, params={"g": np.array(9.81)})
+    net = nqcs.Network("n", [nqcs.Node("p", ["yp[0]", "yr[0]"]), nqcs.Node("v", ["yp[1]", "yr[1]"])], T=0.01)
+    s = nqcs.NetworkedSystem(plant=plant, controller=nqcs.System.static_gain([[-20.0, -8.0, 20.0, 8.0]]),
+                             networks=[net])
+    kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0])
+    assert isinstance(_kernel(s), IndirectKernel)
+    assert_same(nqcs.simulate(s, 1.0, engine="fast", **kw), nqcs.simulate(s, 1.0, engine="reference", **kw))

@@ -330,6 +330,11 @@ def _row_head(job) -> dict:
 
 
 def _run_chunk(system, chunk, opts):
+    # a system compiled by an earlier batch in this process may have been changed since (its params dict
+    # mutated in place): checked once per chunk against the content hash it was compiled from
+    hit = _WORKER_CACHE.get((id(system), None))
+    if hit is not None and hit[0] is system and hit[4] != _model_hash(system):
+        del _WORKER_CACHE[(id(system), None)]
     out = []
     for job in chunk:
         row = _row_head(job)

@@ -53,8 +53,10 @@ def _typed_params(params, where):
 
 
 def _first_line(err) -> str:
-    first = str(err).strip().splitlines()
-    return next((ln for ln in first if ln.strip()), type(err).__name__)
+    """The first meaningful line of a numba error (not "Failed in nopython mode pipeline ...")."""
+    from .pieces import first_line
+
+    return first_line(err)
 
 
 def _has_file(fn) -> bool:
@@ -361,7 +363,9 @@ def prepare(model):
                         "gamma": (z0, z0, mu_i, z0, 0, pc.layout)}[pc.role]
                 args = core if pc.self_value is None else (pc.self_value,) + core
             _trial(mod, k, pc, args)
-        _hook_trials(mod, pieces, HP, S, n_nodes)
+        # on copies: a trial call must leave no trace in what the run starts from (a piece that writes into
+        # its own fields would otherwise start the run one call ahead)
+        _hook_trials(mod, pieces, tuple(a.copy() for a in HP) if flow[0] == "indirect" else HP, S, n_nodes)
     if flow[0] == "indirect":
         from ..kernels.indirect import IndirectKernel
 

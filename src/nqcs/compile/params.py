@@ -61,9 +61,10 @@ def params_tuple(params: dict):
             vals.append(v)
         else:
             a = np.asarray(v)
-            if a.dtype.kind not in "biuf" or a.ndim == 0:
+            if a.dtype.kind not in "biuf":
                 return None
-            vals.append(np.ascontiguousarray(a, dtype=np.float64))
+            # a 0-d array is its number (as the reference engine's arithmetic treats it)
+            vals.append(float(a) if a.ndim == 0 else np.ascontiguousarray(a, dtype=np.float64))
     cls = _params_class(keys)
     return cls(*vals) if keys else cls(0)
 

@@ -56,16 +56,24 @@ def _field_value(where, name, v):
     if isinstance(v, (bool, np.bool_)):
         return bool(v)
     if isinstance(v, (int, np.integer)):
+        if not -2 ** 63 <= int(v) < 2 ** 63:
+            raise NotCompilable(f"{where}: field {name} = {v!r} does not fit a 64-bit integer (compiled code "
+                                "holds int64)")
         return int(v)
     if isinstance(v, (float, np.floating)):
         return float(v)
     if isinstance(v, str):
         return v
     if isinstance(v, (list, tuple, np.ndarray)):
-        a = np.asarray(v)
-        if a.dtype.kind in "biuf" and a.ndim >= 1:
-            return np.ascontiguousarray(a, dtype=np.int64 if a.dtype.kind in "iu" else
-                                        (np.bool_ if a.dtype.kind == "b" else np.float64))
+        try:
+            a = np.asarray(v)
+        except (ValueError, OverflowError):      # ragged nesting, or integers beyond int64
+            a = None
+        if a is not None and a.dtype.kind in "biuf" and a.ndim >= 1:
+            # a copy: compiled code never writes into the user's object (a piece that writes into its own
+            # array fields sees, in every compiled run, the fields as they were when the model was prepared)
+            return np.array(a, dtype=np.int64 if a.dtype.kind in "iu" else
+                            (np.bool_ if a.dtype.kind == "b" else np.float64), order="C", copy=True)
     raise NotCompilable(f"{where}: field {name} = {v!r} cannot be passed to compiled code (numbers, strings and "
                         "numeric arrays can)")
 

@@ -150,7 +150,10 @@ def _shape_message(model, which):
 
 
 def _call_kernel(pk, P, model, x, zhat, opts, mu, times, arrivals, s_off, R, E, underflow, info):
+    HP = pk["HP"]
+    if isinstance(HP, tuple) and len(HP) == 2 and all(isinstance(a, np.ndarray) for a in HP):
+        HP = (HP[0].copy(), HP[1])       # the shared kernel's piece fields: every run starts from the prepared ones
     return pk["kernel"](
-        P, pk["HP"], pk["S"].copy(), model.n_p, model.n_r, model.mask, x, zhat, mu, opts,
+        P, HP, pk["S"].copy(), model.n_p, model.n_r, model.mask, x, zhat, mu, opts,
         tuple(pk[k] for k in TABLES), (times, arrivals, s_off), tuple(R[k] for k in ROWS), tuple(E[k] for k in EVENTS),
         underflow, info)

@@ -118,6 +118,92 @@ def _source_hash(modules) -> str:
     return out
 
 
+def _code_digest(objs) -> str:
+    """The hash of the code a kernel compiles from the user's objects, as this process holds it.
+
+    numba compiles the functions in memory and freezes the module globals they read; the source file
+    on disk may differ (edited after the import) and a helper module may have changed. So the key of a
+    generated module covers the bytecode of every user function it calls, of the functions those call
+    (followed through their globals and module attributes), and the values of the plain globals they
+    read (numbers, strings, tuples, arrays). nqcs's, numba's and numpy's own code is left out (nqcs's
+    kernel sources and the versions are hashed separately).
+    """
+    import types as _t
+
+    h = hashlib.sha256()
+    seen = set()
+
+    def names(code):
+        out = list(code.co_names)
+        for c in code.co_consts:
+            if isinstance(c, _t.CodeType):
+                out += names(c)
+        return out
+
+    def code_bytes(code):
+        # not marshal.dumps: its output depends on reference counts (shared-object flags), so it differs
+        # between processes for the same code
+        h.update(code.co_code)
+        h.update(repr((code.co_name, code.co_names, code.co_varnames, code.co_freevars, code.co_cellvars,
+                       code.co_argcount, code.co_kwonlyargcount, code.co_flags)).encode())
+        for c in code.co_consts:
+            if isinstance(c, _t.CodeType):
+                code_bytes(c)
+            elif isinstance(c, frozenset):                 # `x in {"a", "b"}`: its order follows the str hash seed
+                h.update(repr(sorted(repr(v) for v in c)).encode())
+            else:
+                h.update(repr(c).encode())
+
+    def value(tag, v):
+        if isinstance(v, (bool, int, float, complex, str, bytes, type(None))):
+            h.update(repr((tag, v)).encode())
+        elif isinstance(v, np.ndarray):
+            h.update(f"{tag} {v.dtype} {v.shape}".encode())
+            h.update(np.ascontiguousarray(v).tobytes())
+        elif isinstance(v, tuple):
+            try:
+                h.update(repr((tag, v)).encode())
+            except Exception:  # noqa: BLE001
+                pass
+
+    def walk(obj, depth):
+        py = getattr(obj, "py_func", obj)
+        py = getattr(py, "__func__", py)                   # staticmethod, classmethod
+        code = getattr(py, "__code__", None)
+        if code is None or id(py) in seen or depth > 30:
+            return
+        seen.add(id(py))
+        mod = getattr(py, "__module__", None) or ""
+        if mod.split(".")[0] in ("nqcs", "numba", "numpy"):
+            return
+        code_bytes(code)
+        value(f"{py.__qualname__}.defaults", py.__defaults__)
+        g = getattr(py, "__globals__", {})
+        used = names(code)
+        for name in used:
+            if name not in g:
+                continue
+            v = g[name]
+            if isinstance(v, _t.ModuleType):
+                if v.__name__.split(".")[0] in ("nqcs", "numba", "numpy", "math", "cmath", "builtins"):
+                    continue
+                for attr in used:
+                    if attr in vars(v):
+                        a = vars(v)[attr]
+                        if hasattr(getattr(a, "py_func", a), "__code__"):
+                            walk(a, depth + 1)
+                        else:
+                            value(f"{v.__name__}.{attr}", a)
+            elif hasattr(getattr(v, "py_func", v), "__code__"):
+                walk(v, depth + 1)
+            else:
+                value(name, v)
+
+    for o in objs:
+        walk(o, 0)
+    return h.hexdigest()
+
+
 def _load(text: str, key: str, notice=True):
     """Write the module (atomically) if it is new, import it once per process, return it."""
     if key in _LOADED:
@@ -347,21 +433,30 @@ class _Refs:
 
     def __init__(self):
         self.imports, self.inject, self.lines, self.modules, self.why = {}, {}, [], [], None
+        self.objects = []
 
     def add(self, name, python, compiled=None):
-        """``name = <compiled>`` if importable as it is, else ``njit(<python>)``, else the object injected."""
+        """``name = <compiled>`` if importable as it is, else ``njit(<python>)``, else the object injected.
+
+        A plain function gets a dispatcher of this module's own, not cached by numba by itself: numba would
+        key that cache on the function's file alone, so an edit of a helper module it calls, or of a global
+        it reads, would be served stale; this module's cache is keyed by :func:`_code_digest` instead.
+        """
+        why = None
         for obj in (compiled, python):
             if obj is None:
                 continue
-            ref, why = _ref(obj)
+            ref, why_ = _ref(obj)
             if ref is not None:
                 mod, path = ref
                 alias = self.imports.setdefault(mod, f"_m{len(self.imports)}")
                 self.modules.append(mod)
+                self.objects.append(obj)
                 expr = f"{alias}.{path}"
-                self.lines.append(f"{name} = {expr}" if hasattr(obj, "py_func") else f"{name} = njit(cache=_C)({expr})")
+                self.lines.append(f"{name} = {expr}" if hasattr(obj, "py_func") else f"{name} = njit({expr})")
                 return
-            self.why = self.why or why
+            why = why or why_
+        self.why = self.why or why
         obj = compiled if compiled is not None else python
         self.inject[f"_o_{name}"] = obj
         self.lines.append(f"{name} = _o_{name}" if hasattr(obj, "py_func") else f"{name} = njit(_o_{name})")
@@ -473,7 +568,7 @@ def build_kernel(flow, pieces=()):
     head = [_HEADER] + [f"import {m} as {a}" for m, a in refs.imports.items()]
     text = "\n".join(head + ["", f"_C = {cached}", "_self = sys.modules[__name__]"] + refs.lines + body)
     if cached:
-        key = hashlib.sha256((_source_hash(refs.modules) + text).encode()).hexdigest()[:24]
+        key = hashlib.sha256((_source_hash(refs.modules) + _code_digest(refs.objects) + text).encode()).hexdigest()[:24]
         try:
             mod = _load(text, key, notice="the functions of this model, once on this machine (a few seconds"
                         if indirect else True)
