@@ -281,6 +281,21 @@ def test_a_piece_writing_its_own_field_starts_every_compiled_run_from_the_prepar
     assert np.array_equal(again.event_transmitted, fast.event_transmitted)
 
 
+def test_a_piece_writing_its_own_field_on_the_fused_arms_flow_starts_every_run_afresh():
+    sysm = ra.build("rr", "event", T=0.01, Delta=0.0015, w_reading="eq-33")
+    trig = EveryOther()
+    s = dataclasses.replace(sysm, networks=[dataclasses.replace(n, trigger=trig) for n in sysm.networks])
+    assert not isinstance(_kernel(s), IndirectKernel)           # the fused flow's own kernel (HP of named tuples)
+    kw = dict(xp0=ra.XP0, xr0=ra.XR0, max_step=1e-3, store="events")
+    fast = nqcs.simulate(s, 0.1, engine="fast", **kw)
+    again = nqcs.simulate(s, 0.1, engine="fast", **kw)
+    assert trig.cnt[0] == 0.0
+    ref = nqcs.simulate(dataclasses.replace(sysm, networks=[dataclasses.replace(n, trigger=EveryOther())
+                                                            for n in sysm.networks]), 0.1, engine="reference", **kw)
+    assert np.array_equal(fast.event_transmitted, ref.event_transmitted)
+    assert np.array_equal(again.event_transmitted, fast.event_transmitted)
+
+
 @dataclasses.dataclass(frozen=True)
 class SeededTrigger(nqcs.Trigger):
     threshold: float

@@ -164,6 +164,13 @@ def _code(obj) -> int:
     return type(obj).__dict__.get("code", -1)
 
 
+def _fresh(self_value):
+    """``self_value`` with its arrays copied: a trial call leaves no trace in what a run starts from."""
+    if not isinstance(self_value, tuple):
+        return self_value
+    return type(self_value)(*(v.copy() if isinstance(v, np.ndarray) else v for v in self_value))
+
+
 def _trial(mod, k, p, args):
     """Compile piece ``k`` by calling it once; NotCompilable with numba's reason, or the answer's fault."""
     from numba.core.errors import NumbaError
@@ -351,21 +358,23 @@ def prepare(model):
         mu_all = np.array(mu0, float)
         for k, pc in enumerate(pieces):
             if pc.role == "quant":
-                args = (pc.self_value, np.zeros(pc.n_state))
+                args = (_fresh(pc.self_value), np.zeros(pc.n_state))
             elif pc.role == "select":
                 st = {"none": None, "int": 0, "float": 0.0}.get(pc.state)
-                args = (pc.self_value, pc.state0.copy() if pc.state == "array" else st, 0, np.zeros(n_nodes[pc.index]))
+                args = (_fresh(pc.self_value), pc.state0.copy() if pc.state == "array" else st, 0,
+                        np.zeros(n_nodes[pc.index]))
             else:
                 ng = len(pc.layout.global_index)
                 lo, hi = nd_off[pc.index], nd_off[pc.index + 1]
                 z0, mu_i = np.zeros(ng), mu_all[lo:hi].copy()
                 core = {"w": (z0, mu_i, z0, 0, 0, pc.layout), "phi": (z0, pc.layout),
                         "gamma": (z0, z0, mu_i, z0, 0, pc.layout)}[pc.role]
-                args = core if pc.self_value is None else (pc.self_value,) + core
+                args = core if pc.self_value is None else (_fresh(pc.self_value),) + core
             _trial(mod, k, pc, args)
         # on copies: a trial call must leave no trace in what the run starts from (a piece that writes into
         # its own fields would otherwise start the run one call ahead)
-        _hook_trials(mod, pieces, tuple(a.copy() for a in HP) if flow[0] == "indirect" else HP, S, n_nodes)
+        _hook_trials(mod, pieces, tuple(a.copy() for a in HP) if flow[0] == "indirect" else
+                     tuple((lay, _fresh(sv)) for lay, sv in HP), S, n_nodes)
     if flow[0] == "indirect":
         from ..kernels.indirect import IndirectKernel
 
