@@ -607,4 +607,4 @@ def indirect_module():
     generated, keyed by nqcs's kernel sources like the others, and compiled once per machine."""
     text = "\n".join([_HEADER, "", "_C = True", "_self = sys.modules[__name__]", _INDIRECT])
     key = hashlib.sha256((_source_hash([]) + text).encode()).hexdigest()[:24]
-    return _load(text, key, notice="nqcs's kernel for models of user functions, once on this machine (about 20 s")
+    return _load(text, key, notice="nqcs's kernel for models of user functions, once on this machine (about 15 s")
