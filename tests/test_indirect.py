@@ -343,3 +343,21 @@ def test_a_zero_dimensional_array_parameter_is_its_number():
     kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0])
     assert isinstance(_kernel(s), IndirectKernel)
     assert_same(nqcs.simulate(s, 1.0, engine="fast", **kw), nqcs.simulate(s, 1.0, engine="reference", **kw))
+
+
+def test_a_model_compiled_for_this_process_only_is_announced_at_the_callers_line():
+    import pytest
+
+    g = 7.5
+
+    def local_f(t, x, u, p):                       # a closure: not importable from another process
+        return np.array([x[1], g * math.sin(x[0]) - 0.1 * x[1] + u[0]])
+
+    plant = nqcs.System(2, 1, 2, dynamics=local_f, output=pend_h, params={"g": 0.0})
+    net = nqcs.Network("n", [nqcs.Node("p", ["yp[0]", "yr[0]"]), nqcs.Node("v", ["yp[1]", "yr[1]"])], T=0.01)
+    s = nqcs.NetworkedSystem(plant=plant, controller=nqcs.System.static_gain([[-20.0, -8.0, 20.0, 8.0]]),
+                             networks=[net])
+    with pytest.warns(nqcs.CompileNotice, match="for this process only.*define them in a module") as rec:
+        r = nqcs.simulate(s, 0.2, xp0=[0.5, 0.0], xr0=[0.0, 0.0], engine="fast")
+    assert any(w.filename == __file__ for w in rec)             # the user's line, not nqcs's
+    assert r.meta["engine_info"]["kernel_shared"] and "per process" in r.meta["engine_info"]["kernel_cache"]

@@ -402,7 +402,10 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
         # what compiling cost here: the user functions (prepare) and, when the kernel compiled in this call, the call
         raw["engine_info"] = {"engine": "fast", "fallback_reason": None, "kernel_compiled_now": compiled,
                               "compile_s": round(prep_s + (wall if compiled else 0.0), 3),
-                              "kernel_cache": prepared[3].get("kernel_cache")}
+                              "kernel_cache": prepared[3].get("kernel_cache"),
+                              # True: the kernel shared by all models of user functions ran this model's own
+                              # small functions (nqcs.kernels.indirect); False: a kernel of the model's family
+                              "kernel_shared": bool(prepared[3].get("kernel_shared"))}
         memo[ekey] = (used, prepared, reason, 0.0)          # compiled once: later runs pay nothing
     else:
         raw = _rows_to_arrays(model, reference.run(

@@ -118,6 +118,15 @@ def _source_hash(modules) -> str:
     return out
 
 
+def user_stacklevel() -> int:
+    """The ``stacklevel`` of a warning that points at the first caller outside nqcs (the user's line)."""
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))       # the nqcs package
+    f, level = sys._getframe(1), 1
+    while f is not None and os.path.abspath(f.f_code.co_filename).startswith(here + os.sep):
+        f, level = f.f_back, level + 1
+    return level
+
+
 def _code_digest(objs) -> str:
     """The hash of the code a kernel compiles from the user's objects, as this process holds it.
 
@@ -220,7 +229,7 @@ def _load(text: str, key: str, notice=True):
         if notice:
             what = notice if isinstance(notice, str) else "a kernel for these functions, once on this machine (about 10-30 s"
             warnings.warn(CompileNotice(f"nqcs: compiling {what}; later processes load it from {folder})"),
-                          stacklevel=6)
+                          stacklevel=user_stacklevel())
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".py")
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
@@ -581,6 +590,13 @@ def build_kernel(flow, pieces=()):
     pkey = (text, tuple(id(o) for o in refs.inject.values()))
     if pkey not in _PP:
         import types
+        import warnings
+
+        from ..errors import CompileNotice
+
+        warnings.warn(CompileNotice(f"nqcs: compiling the functions of this model for this process only, a few "
+                                    f"seconds in every process ({refs.why}; define them in a module to compile "
+                                    "them once per machine)"), stacklevel=user_stacklevel())
 
         name = f"nqcs_kernel_pp{len(_PP)}"
         mod = types.ModuleType(name)
