@@ -152,7 +152,7 @@ def _shape_message(model, which):
 def _call_kernel(pk, P, model, x, zhat, opts, mu, times, arrivals, s_off, R, E, underflow, info):
     # every run starts from the pieces' fields as prepared (a piece may write into its own array fields)
     HP = pk["HP"]
-    if isinstance(HP, tuple) and len(HP) == 2 and all(isinstance(a, np.ndarray) for a in HP):
+    if pk.get("kernel_shared"):
         HP = (HP[0].copy(), HP[1])       # the shared kernel's (HB, HI)
     elif any(isinstance(v, np.ndarray) for _, sv in HP if isinstance(sv, tuple) for v in sv):
         from ..compile.pack import _fresh

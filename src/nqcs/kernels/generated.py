@@ -317,8 +317,7 @@ def blob_params(P):
     string (a typed dict, an integer array: the model then gets a kernel of its own)."""
     from ..compile.params import PREFIX
 
-    vals, exprs = [], []
-    off = 0
+    B, exprs = _Packer("B", np.float64), []
     for p in P:
         if not isinstance(p, tuple):
             return None
@@ -328,16 +327,8 @@ def blob_params(P):
                 items.append(repr(bool(v)))
             elif isinstance(v, str):
                 items.append(repr(v))
-            elif isinstance(v, float):
-                vals.append(np.array([v]))
-                items.append(f"B[{off}]")
-                off += 1
-            elif isinstance(v, np.ndarray) and v.dtype == np.float64 and v.ndim >= 1:
-                vals.append(v.ravel())
-                n = v.size
-                sl = f"B[{off}:{off + n}]"
-                items.append(sl if v.ndim == 1 else f"{sl}.reshape({tuple(int(d) for d in v.shape)!r})")
-                off += n
+            elif isinstance(v, float) or (isinstance(v, np.ndarray) and v.dtype == np.float64 and v.ndim >= 1):
+                items.append(B.put(v))
             elif isinstance(v, (int, np.integer)):
                 items.append(repr(int(v)))               # a constant of the text (a params tuple's placeholder)
             else:
@@ -349,8 +340,27 @@ def blob_params(P):
             exprs.append(f"({', '.join(items)}{',' if len(items) == 1 else ''})")
         else:
             return None
-    B = np.concatenate(vals) if vals else np.zeros(0)
-    return np.ascontiguousarray(B, dtype=np.float64), exprs
+    return B.array(), exprs
+
+
+class _Packer:
+    """Values appended to one flat vector (``name``), each answered by the text that reads it back:
+    ``B[3]`` for a number, ``B[3:7]`` for a 1-d array, ``B[3:9].reshape((2, 3))`` for more dimensions."""
+
+    def __init__(self, name, dtype):
+        self.name, self.dtype, self.parts, self.n = name, dtype, [], 0
+
+    def put(self, v) -> str:
+        a = np.asarray(v, dtype=self.dtype)
+        self.parts.append(a.ravel())
+        o, self.n = self.n, self.n + a.size
+        if a.ndim == 0:
+            return f"{self.name}[{o}]"
+        e = f"{self.name}[{o}:{self.n}]"
+        return e if a.ndim == 1 else f"{e}.reshape({tuple(int(d) for d in a.shape)!r})"
+
+    def array(self):
+        return np.ascontiguousarray(np.concatenate(self.parts) if self.parts else np.zeros(0), dtype=self.dtype)
 
 
 def blob_pieces(pieces):
@@ -359,50 +369,26 @@ def blob_pieces(pieces):
     bool array)."""
     from ..compile.layout import FIELDS
 
-    fl, it, text = [], [], []
-    nf = ni = 0
-
-    def f_(v):
-        nonlocal nf
-        a = np.asarray(v, dtype=np.float64)
-        fl.append(a.ravel())
-        e = f"HB[{nf}]" if a.ndim == 0 else f"HB[{nf}:{nf + a.size}]"
-        nf += a.size
-        return e if a.ndim <= 1 else f"{e}.reshape({tuple(int(d) for d in a.shape)!r})"
-
-    def i_(v):
-        nonlocal ni
-        a = np.asarray(v, dtype=np.int64)
-        it.append(a.ravel())
-        e = f"HI[{ni}]" if a.ndim == 0 else f"HI[{ni}:{ni + a.size}]"
-        ni += a.size
-        return e if a.ndim <= 1 else f"{e}.reshape({tuple(int(d) for d in a.shape)!r})"
-
+    HB, HI, text = _Packer("HB", np.float64), _Packer("HI", np.int64), []
     for k, p in enumerate(pieces):
         if p.self_value is not None:
             items = []
             for v in p.self_value:
                 if isinstance(v, (bool, np.bool_)) or isinstance(v, str):
                     items.append(repr(bool(v) if not isinstance(v, str) else v))
-                elif isinstance(v, (int, np.integer)):
-                    items.append(i_(v))
-                elif isinstance(v, (float, np.floating)):
-                    items.append(f_(v))
-                elif isinstance(v, np.ndarray) and v.dtype == np.float64:
-                    items.append(f_(v))
-                elif isinstance(v, np.ndarray) and v.dtype == np.int64:
-                    items.append(i_(v))
+                elif isinstance(v, (int, np.integer)) or (isinstance(v, np.ndarray) and v.dtype == np.int64):
+                    items.append(HI.put(v))
+                elif isinstance(v, (float, np.floating)) or (isinstance(v, np.ndarray) and v.dtype == np.float64):
+                    items.append(HB.put(v))
                 else:
                     return None
             text += ["", "", "@njit(cache=_C, inline=\"always\")", f"def _s{k}(HP):", "    HB, HI = HP",
                      f"    return _pc.{type(p.self_value).__name__}({', '.join(items)})"]
         if p.layout is not None:
-            items = [i_(getattr(p.layout, f)) for f in FIELDS]
+            items = [HI.put(getattr(p.layout, f)) for f in FIELDS]
             text += ["", "", "@njit(cache=_C, inline=\"always\")", f"def _l{k}(HP):", "    HB, HI = HP",
                      f"    return _lay.PackedLayout({', '.join(items)})"]
-    HB = np.concatenate(fl) if fl else np.zeros(0)
-    HI = np.concatenate(it) if it else np.zeros(0, np.int64)
-    return (np.ascontiguousarray(HB, np.float64), np.ascontiguousarray(HI, np.int64)), text
+    return (HB.array(), HI.array()), text
 
 
 #: the seven callables of the generic flow, in the order of ``flow[1]`` (the names of ``nqcs-shape`` errors)

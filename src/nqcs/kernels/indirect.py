@@ -55,12 +55,14 @@ class IndirectKernel:
     def __init__(self, fns):
         self.fns = tuple(fns)
         self.rhs, self.sig = self.fns[0], self.fns[1]
-        self._entry = None
+        self._entry = self._kern = None
 
     def _dispatchers(self):
-        from .generated import indirect_module
+        if self._kern is None:
+            from .generated import indirect_module
 
-        return self.fns + (indirect_module().kernel,)
+            self._kern = indirect_module().kernel
+        return self.fns + (self._kern,)
 
     def compile_count(self) -> int:
         """Compilations (not loads from numba's disk cache) of the eight dispatchers in this process."""
