@@ -123,8 +123,20 @@ _PROBED: set = set()    # outputs already probed (function, sizes, parameter val
 def _probe_key(s):
     """A key for the probe of ``s``'s output: the function, the sizes and the parameters' values; ``None``
     (probe every time) when a parameter is not a plain number or a numeric array."""
+    items = params_key(s.params)
+    if items is None:
+        return None
+    try:
+        return (s.output, s.n_states, s.n_inputs, items)
+    except TypeError:  # pragma: no cover - an unhashable key
+        return None
+
+
+def params_key(params):
+    """The values of ``params`` as a hashable key (numbers, numeric arrays by their bytes), or ``None``
+    when one is of another kind."""
     items = []
-    params = s.params if s.params is not None else {}
+    params = params if params is not None else {}
     if not isinstance(params, dict):
         return None
     for k, v in params.items():
@@ -134,10 +146,7 @@ def _probe_key(s):
             items.append((k, v.dtype.str, v.shape, v.tobytes()))
         else:
             return None
-    try:
-        return (s.output, s.n_states, s.n_inputs, tuple(items))
-    except TypeError:  # pragma: no cover - an unhashable key
-        return None
+    return tuple(items)
 
 
 def _probe(role: str, s) -> None:

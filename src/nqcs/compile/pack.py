@@ -88,6 +88,28 @@ def _twin(fn, system, role, what, n_x, n_u, n_out):
     if tw is not None:                       # a registered twin (nqcs.compile.registry)
         return tw.compiled, tw.pack(system.params), False
     # a user function: compile it with numba, then call it once to check that it compiles and its shape
+    from .model import params_key
+
+    pk = params_key(system.params)
+    key = None if pk is None else (fn, where, n_x, n_u, n_out, pk)
+    try:
+        got = _TRIED.get(key) if key is not None else None
+    except TypeError:
+        key = got = None
+    if got is not None:
+        return got
+    got = _twin_user(fn, system, where, n_x, n_u, n_out)
+    if key is not None:
+        if len(_TRIED) > 256:
+            _TRIED.clear()
+        _TRIED[key] = got
+    return got
+
+
+_TRIED: dict = {}   # (function, role, sizes, parameter values) -> its checked twin: each is tried once per process
+
+
+def _twin_user(fn, system, where, n_x, n_u, n_out):
     import numba
 
     try:
@@ -133,6 +155,48 @@ def _twin(fn, system, role, what, n_x, n_u, n_out):
     if out.size != n_out:
         raise NotCompilable(f"{where}: compiled function returned {out.size} values, expected {n_out}")
     return jf, p, False
+
+
+_CHECKED: dict = {}     # (kernel module, k) -> whether its in-place form agreed with the returning one
+
+
+def check_inplace(mod, trials):
+    """The indices of the user functions that ``mod`` runs in their in-place form
+    (:mod:`nqcs.compile.inplace`) and whose in-place form does not compile or disagrees with the
+    function itself, at ``x = u = 0, t = 0`` and at a fixed point drawn once (``trials[k] = (numba
+    form, params, n_x, n_u, n_out)``). Checked once per module and process; a later process loads both
+    forms from numba's cache."""
+    from numba.core.errors import NumbaError
+
+    bad = []
+    for k in getattr(mod, "INPLACE", ()):
+        key = (mod.__name__, k)
+        if key not in _CHECKED:
+            jf, p, nx, nu, n_out = trials[k]
+            rng = np.random.default_rng(12345)
+            ok = True
+            for t, x, u in ((0.0, np.zeros(nx), np.zeros(nu)),
+                            (0.7, rng.standard_normal(nx), rng.standard_normal(nu))):
+                try:
+                    want = np.asarray(jf(t, x.copy(), u.copy(), p), float)
+                except Exception:  # noqa: BLE001 - a run-time error at the trial point is compared, not raised
+                    want = None
+                out = np.full(n_out, -1.0)
+                try:
+                    getattr(mod, f"f{k}")(t, x.copy(), u.copy(), p, out)
+                except NumbaError:
+                    ok = False
+                    break
+                except Exception:  # noqa: BLE001
+                    out = None
+                if (want is None) != (out is None) or (want is not None and not np.array_equal(want, out,
+                                                                                             equal_nan=True)):
+                    ok = False
+                    break
+            _CHECKED[key] = ok
+        if not _CHECKED[key]:
+            bad.append(k)
+    return bad
 
 
 def flow_needs(model) -> int:
@@ -303,6 +367,7 @@ def prepare(model):
         tau0.append(net.tau0)
     p, r, c, ff = sysm.plant, sysm.reference, sysm.controller, sysm.feedforward
     fused = flow_for(model)                  # a registered fused flow map (e.g. the robot arms), by match
+    trials = None
     if fused is not None:
         flow = ("fused", fused.rhs, fused.signals)
         P = fused.pack(model)
@@ -321,13 +386,15 @@ def prepare(model):
              np.array([model.n_p, model.n_r, model.n_c, ny, nu], dtype=np.int64))
     else:
         ny, nu = model.n_y, model.n_u
-        twins = [_twin(p.dynamics, p, "plant", "dynamics", p.n_states, nu, p.n_states),
-                 _twin(p.output, p, "plant", "output", p.n_states, nu, ny),
-                 _twin(r.dynamics, r, "reference", "dynamics", r.n_states, nu, r.n_states),
-                 _twin(r.output, r, "reference", "output", r.n_states, nu, ny),
-                 _twin(ff.output, ff, "feedforward", "output", 0, r.n_states, nu),
-                 _twin(c.dynamics, c, "controller", "dynamics", c.n_states, 2 * ny, c.n_states),
-                 _twin(c.output, c, "controller", "output", c.n_states, 2 * ny, nu)]
+        specs = [(p.dynamics, p, "plant", "dynamics", p.n_states, nu, p.n_states),
+                 (p.output, p, "plant", "output", p.n_states, nu, ny),
+                 (r.dynamics, r, "reference", "dynamics", r.n_states, nu, r.n_states),
+                 (r.output, r, "reference", "output", r.n_states, nu, ny),
+                 (ff.output, ff, "feedforward", "output", 0, r.n_states, nu),
+                 (c.dynamics, c, "controller", "dynamics", c.n_states, 2 * ny, c.n_states),
+                 (c.output, c, "controller", "output", c.n_states, 2 * ny, nu)]
+        twins = [_twin(*sp) for sp in specs]
+        trials = [(jf, pr, sp[4], sp[5], sp[6]) for (jf, pr, _), sp in zip(twins, specs)]
         dims = np.array([model.n_p, model.n_r, model.n_c, ny, nu, flow_needs(model)], dtype=np.int64)
         flow = ("user", [p.dynamics, p.output, r.dynamics, r.output, ff.output, c.dynamics, c.output],
                 [fn for fn, _, _ in twins], [into for _, _, into in twins])
@@ -353,7 +420,11 @@ def prepare(model):
             S[pc.index, :pc.n_state] = pc.state0
     from ..kernels.generated import build_kernel
 
-    mod, cache_note = build_kernel(flow, pieces)
+    sizes = [tr[2:] for tr in trials] if trials else []
+    mod, cache_note = build_kernel(flow, pieces, sizes)
+    bad = check_inplace(mod, trials) if trials else ()
+    if bad:                                  # a rewritten function that disagrees with its returning form
+        mod, cache_note = build_kernel(flow, pieces, [None if k in bad else sz for k, sz in enumerate(sizes)])
     if pieces:
         mu_all = np.array(mu0, float)
         for k, pc in enumerate(pieces):
@@ -378,7 +449,7 @@ def prepare(model):
     if flow[0] == "indirect":
         from ..kernels.indirect import IndirectKernel
 
-        kern = IndirectKernel((mod.rhs, mod.sig, mod.hw, mod.hphi, mod.hgam, mod.hsel, mod.hq))
+        kern = IndirectKernel.of(mod)
     else:
         kern = mod.kernel
     I = np.int64  # noqa: E741

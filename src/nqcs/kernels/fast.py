@@ -439,9 +439,12 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     # until the kernel returns (`work` is read there) and are used borrowed (kernels._borrow), as are the
     # caller's arrays: an inlined rk4(...) binds its 14 arrays anew per flow, and numba cannot prune the
     # reference-count pairs of those bindings across the step loop (about a tenth of the paper's case)
+    # then the scratch of the arguments of user pieces (z, e, mu, m and a protocol's errors of one network:
+    # filled anew at each call, never allocated per event)
     work = (np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx), np.empty((7, nx)), np.empty(nx),
-            np.empty(nz), np.empty(int(info[4])))
-    k1, k2, k3, k4, xt, K, xn, z, cin = borrowed(work)
+            np.empty(nz), np.empty(int(info[4])), np.empty(nz), np.empty(nz), np.empty(mu.size), np.empty(nz),
+            np.empty(mu.size))
+    k1, k2, k3, k4, xt, K, xn, z, cin, zb, eb, mb, mmb, errb = borrowed(work)
     x, zhat, mask = borrowed((x, zhat, mask))
     hbox = np.full(1, np.nan)          # the step carried across events (method 1)
     m_all = np.zeros(nz)
@@ -610,7 +613,7 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                         best = nrm
                         node = l
             else:                                  # a user protocol, given |e^i_k| per node
-                errs = np.empty(n1 - n0)
+                errs = errb[:n1 - n0]
                 for l in range(n1 - n0):
                     s2 = 0.0
                     for q in range(nd_lo[n0 + l], nd_hi[n0 + l]):
@@ -623,12 +626,16 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                     info[9] = node
                     break
             if trig[i] == 2 or (trig[i] == 1 and (w_code[i] == 2 or phi_code[i] == 1)):
-                z_loc = zi[:ng].copy()             # the network-local arguments of a user piece
-                e_loc = ei[:ng].copy()
-                mu_loc = mu[n0:n1].copy()
-                m_loc = np.empty(ng)
+                z_loc = zb[:ng]                    # the network-local arguments of a user piece: copies
+                e_loc = eb[:ng]
+                mu_loc = mb[:n1 - n0]
+                m_loc = mmb[:ng]
                 for q in range(ng):
+                    z_loc[q] = zi[q]
+                    e_loc[q] = ei[q]
                     m_loc[q] = m_all[gidx[g0 + q]]
+                for q in range(n1 - n0):
+                    mu_loc[q] = mu[n0 + q]
             if trig[i] == 0:
                 gamma = math.inf
             elif trig[i] == 2:

@@ -254,6 +254,7 @@ from nqcs.kernels._borrow import borrowed as _b
 from nqcs.compile import params as _pr
 from nqcs.compile import pieces as _pc
 from nqcs.compile import layout as _lay
+from nqcs.compile import inplace as _inpl
 '''
 
 _NO_HOOKS = {"hw": "_fast.no_w", "hphi": "_fast.no_phi", "hgam": "_fast.no_gamma", "hsel": "_fast.no_select",
@@ -276,7 +277,10 @@ def {rhs}(t, x, zhat, mask, P, dx, z, cin):
 
 # the shared kernel's two flow functions (nqcs.kernels.indirect): one fixed signature, called through a pointer;
 # the parameters arrive as one float vector B and are rebuilt here by _q (views into B; the layout is this
-# text's), then the model's flow (its own callables, the linear family or a fused flow map) runs on them
+# text's), then the model's flow (its own callables, the linear family or a fused flow map) runs on them.
+# When every callable writes into its output (nothing returns an array), the two are compiled without numba's
+# reference counting ({nrt} = ", _nrt=False"): their views into B and the kernel's borrowed arrays cost a call
+# of NRT_incref/NRT_decref each otherwise, twelve a right-hand side (about 4 % of a run)
 _FLOW_INDIRECT = '''
 
 @njit(cache=_C, inline="always")
@@ -284,12 +288,12 @@ def _q(B):
     return {q}
 
 
-@njit(cache=_C)
+@njit(cache=_C{nrt})
 def sig(t, x, zhat, mask, B, z, cin):
     _self._fsig(t, x, zhat, mask, _q(B), z, cin)
 
 
-@njit(cache=_C)
+@njit(cache=_C{nrt})
 def rhs(t, x, zhat, mask, B, dx, z, cin):
     _self._frhs(t, x, zhat, mask, _q(B), dx, z, cin)
 '''
@@ -400,6 +404,18 @@ _INTO = '''
 g{k} = f{k}
 '''
 
+# a user function rewritten into the in-place form (nqcs.compile.inplace): its text, compiled against the
+# globals of the user's module
+_INPLACE = '''
+
+{text}
+
+
+_ip{k} = _inpl.rebind(_ip{k}, {g}, __name__)
+f{k} = njit(cache=_C)(_ip{k})
+g{k} = f{k}
+'''
+
 # a callable that returns its value: copied into out after a check of its length (never read past it)
 _RETURNS = '''
 
@@ -429,6 +445,18 @@ class _Refs:
     def __init__(self):
         self.imports, self.inject, self.lines, self.modules, self.why = {}, {}, [], [], None
         self.objects = []
+
+    def globals_of(self, name, fn) -> str:
+        """The expression of ``fn``'s module namespace in the generated text (injected when not importable)."""
+        ref, why = _ref(fn)
+        self.objects.append(fn)
+        if ref is not None:
+            alias = self.imports.setdefault(ref[0], f"_m{len(self.imports)}")
+            self.modules.append(ref[0])
+            return f"{alias}.__dict__"
+        self.why = self.why or why
+        self.inject[f"_o_{name}"] = fn.__globals__
+        return f"_o_{name}"
 
     def add(self, name, python, compiled=None):
         """``name = <compiled>`` if importable as it is, else ``njit(<python>)``, else the object injected.
@@ -520,7 +548,21 @@ def _hooks(pieces, indirect=False):
     return out
 
 
-def build_kernel(flow, pieces=()):
+_INPLACE_TEXT: dict = {}   # (code object, name, message) -> the rewritten text (nqcs.compile.inplace), per process
+
+
+def _inplace_text(fn, k, sizes):
+    from ..compile.inplace import inplace_source
+
+    key = (getattr(fn, "__code__", None), k, sizes)
+    if key[0] is None:
+        return None
+    if key not in _INPLACE_TEXT:
+        _INPLACE_TEXT[key] = inplace_source(fn, f"_ip{k}", sizes)
+    return _INPLACE_TEXT[key]
+
+
+def build_kernel(flow, pieces=(), inplace=()):
     """The kernel module for a closed loop and its user pieces; returns ``(module, note)``.
 
     ``flow``: ``("linear",)``, ``("fused", rhs, signals)`` (a registered fused flow map) or
@@ -533,9 +575,14 @@ def build_kernel(flow, pieces=()):
     that of :func:`blob_pieces`. ``pieces``: :class:`nqcs.compile.pieces.Piece`
     objects; piece ``k`` is the module's ``u{k}``, called with ``HP[k] = (layout, self)``. The
     module's ``kernel(P, HP, S, *args)`` runs :func:`nqcs.kernels.fast._kernel_body`.
+
+    ``inplace[k] = (n_x, n_u, n_out)``: user function ``k`` (a function returning a new array, with these
+    lengths of its state, input and value) is written into the module in its in-place form where it can be
+    (:mod:`nqcs.compile.inplace`); ``None`` or a short tuple: not. The module's ``INPLACE`` lists the
+    indices rewritten, for :func:`nqcs.compile.pack.check_inplace`.
     """
     refs = _Refs()
-    body = []
+    body, done = [], []
     indirect = flow[0] == "indirect"
     inner = flow[1] if indirect else flow
     rhs, sig = ("_frhs", "_fsig") if indirect else ("rhs", "sig")
@@ -546,11 +593,21 @@ def build_kernel(flow, pieces=()):
         refs.add(sig, None, inner[2])
     else:
         for k, (py, nb, into) in enumerate(zip(inner[1], inner[2], inner[3])):
+            # only a user function compiled as it is (not one with a registered twin)
+            sz = inplace[k] if k < len(inplace) else None
+            ip = (None if into or sz is None or getattr(nb, "py_func", None) is not py
+                  else _inplace_text(py, k, tuple(sz)))
+            if ip is not None:
+                body.append(_INPLACE.format(k=k, text=ip, g=refs.globals_of(f"G{k}", py)))
+                done.append(k)
+                continue
             refs.add(f"f{k}", py, nb)
             body.append((_INTO if into else _RETURNS).format(k=k, role=_ROLES[k]))
         body.append(_FLOW_USER.format(rhs=rhs, sig=sig))
+        body.append(f"\nINPLACE = {tuple(done)!r}")
     if indirect:
-        body.append(_FLOW_INDIRECT.format(q=flow[2]))
+        in_place = inner[0] == "user" and all(into or k in done for k, into in enumerate(inner[3]))
+        body.append(_FLOW_INDIRECT.format(q=flow[2], nrt=", _nrt=False" if in_place else ""))
     for k, p in enumerate(pieces):
         refs.add(f"u{k}", p.fn, p.fn if hasattr(p.fn, "py_func") else None)
     if indirect:

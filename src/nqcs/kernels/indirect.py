@@ -20,6 +20,7 @@ a registered fused flow map such as the robot arms: inlined, faster), keeps a ke
 from __future__ import annotations
 
 import numba
+import numpy as np
 from numba import types
 
 __all__ = ["IndirectKernel", "SIGNATURES"]
@@ -55,7 +56,16 @@ class IndirectKernel:
     def __init__(self, fns):
         self.fns = tuple(fns)
         self.rhs, self.sig = self.fns[0], self.fns[1]
-        self._entry = self._kern = None
+        self._kern = None
+        self._entries = {}           # the argument types' fingerprint -> the compiled entry point
+
+    @classmethod
+    def of(cls, mod):
+        """The one object for a generated module (its entry points found once per process)."""
+        got = mod.__dict__.get("_nqcs_indirect")
+        if got is None:
+            got = mod._nqcs_indirect = cls((mod.rhs, mod.sig, mod.hw, mod.hphi, mod.hgam, mod.hsel, mod.hq))
+        return got
 
     def _dispatchers(self):
         if self._kern is None:
@@ -73,7 +83,10 @@ class IndirectKernel:
         return n
 
     def __call__(self, P, HP, S, *args):
-        if self._entry is None:
+        key = _fingerprint((P, HP, S) + args)
+        entry = self._entries.get(key)
+        if entry is None:
+            _memo_addresses(self.fns)
             *fns, kern = self._dispatchers()
             for f, s_ in zip(fns, SIGNATURES):
                 if s_.args not in f.overloads:
@@ -81,5 +94,57 @@ class IndirectKernel:
             argt = _TYPES + tuple(numba.typeof(a) for a in (P, HP, S) + args)
             if argt not in kern.overloads:
                 kern.compile(argt)
-            self._entry = kern.overloads[argt].entry_point
-        return self._entry(*self.fns, P, HP, S, *args)
+            entry = self._entries[key] = kern.overloads[argt].entry_point
+        return entry(*self.fns, P, HP, S, *args)
+
+
+def _fingerprint(v):
+    """What numba's type of ``v`` depends on, cheaper to compute than ``numba.typeof`` (arrays: dtype,
+    dimensions, layout, writeability; tuples: their items; other values: their class)."""
+    if isinstance(v, tuple):
+        return (type(v),) + tuple(_fingerprint(x) for x in v)
+    if isinstance(v, np.ndarray):
+        f = v.flags
+        return (v.dtype, v.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+    return type(v)
+
+
+_OURS: set = set()          # the generated dispatchers whose addresses are remembered (their ids; kept alive)
+_KEEP: list = []
+
+
+def _memo_addresses(fns):
+    """Remember the addresses numba looks up when it receives one of ``fns`` as a first-class function.
+
+    At every call of the kernel numba asks Python for the two addresses of each of the seven functions
+    (``numba.experimental.function_type._get_wrapper_address`` / ``_get_jit_address``: a compile-result
+    lookup and an LLVM symbol search each, about 0.19 ms a call in all, as much as a short run). An
+    overload, once compiled, never changes, so for nqcs's own generated dispatchers the answer is
+    remembered; every other object goes to numba's functions as before.
+    """
+    from numba.experimental import function_type as ft
+
+    for f in fns:
+        if id(f) not in _OURS:
+            _OURS.add(id(f))
+            _KEEP.append(f)
+    if getattr(ft._get_wrapper_address, "_nqcs", False):
+        return
+    memo = {}
+
+    def remembered(orig, tag):
+        def get(func, sig):
+            if id(func) not in _OURS:
+                return orig(func, sig)
+            key = (tag, id(func), sig)
+            addr = memo.get(key)
+            if addr is None:
+                addr = memo[key] = orig(func, sig)
+            return addr
+
+        get._nqcs = True
+        get.__doc__ = orig.__doc__
+        return get
+
+    ft._get_wrapper_address = remembered(ft._get_wrapper_address, "w")
+    ft._get_jit_address = remembered(ft._get_jit_address, "j")
