@@ -2,28 +2,30 @@
 ``f(t, x, u, p, out)``, so that the compiled engine allocates nothing per call.
 
 A user's dynamics or output returns a fresh array (``np.array([...])``): in compiled code that is a heap
-allocation and a free (about 50 ns each) at every right-hand side, three or four times a step, and it was
-most of the run time of the paper's example written as Python functions (``generic_user_s``: 33 ms, of
-which 20 ms went to allocations). nqcs rewrites the function's source (:mod:`ast`) into the form that writes
-into the kernel's own vector, for three shapes of ``return`` only, and keeps the returning form for
-anything else:
+allocation, a free and their reference counts at every right-hand side, three or four times a step; it
+was most of the run time of the paper's example written as Python functions (``generic_user_s``: 33 ms,
+of which about 20 ms went to allocations). nqcs rewrites the function's source (:mod:`ast`) into the form
+that writes into the kernel's own vector, for three shapes of ``return`` only, and keeps the returning
+form (called, then copied after a length check) for anything else. ``n_out`` is the length of ``out``:
 
-``return np.array([e0, ..., e_{n-1}])`` (or ``np.asarray``, a tuple, ``dtype=float``)
+``return np.array([e0, ..., e_{n_out-1}])`` (or ``np.asarray``, a tuple, ``dtype=float``)
     the elements are evaluated in order into temporaries, then written: ``out[0] = e0`` ...
-``v = np.empty(n)`` / ``np.zeros(n)`` as a top-level statement, and ``return v``
-    ``v`` *is* ``out`` (zeroed for ``np.zeros``), after a check that ``n`` is ``out``'s length; the function
-    is compiled with bounds checks, so a write past ``out`` raises instead of writing into the kernel's
-    neighbouring values
-``return x.copy()`` / ``np.copy(x)`` (``x`` a name)
-    ``out[:] = x`` after a length check
+``v = np.empty(n_out)`` / ``np.zeros(n_out)`` as a top-level statement (``n_out`` a literal), and ``return v``
+    ``v`` *is* ``out`` (zeroed for ``np.zeros``). The function's own writes into ``v`` are not checked,
+    as numba never checks them: a write past ``v`` lands in the kernel's next values where it landed
+    past the allocation before (undefined behaviour of the user's code either way)
+``return x.copy()`` / ``np.copy(u)`` of the state or input parameter (never rebound) of ``n_out`` values
+    a loop of ``n_out`` copies
 
-Every ``return`` of the function must have one of these shapes; the function must be a plain,
-module-level function of four positional parameters without a closure, nested functions or ``global``
-statements, whose source on disk compiles to exactly the code object in memory (a file edited after
-import keeps the returning form). A length that differs from ``out``'s raises the same ``nqcs-shape``
-error as the returning form's check. The kernel module (:mod:`nqcs.kernels.generated`) holds the
-rewritten text, compiled against the user module's globals (:func:`rebind`), and checks it once against
-the returning form at two trial points before using it (:func:`nqcs.compile.pack.check_inplace`).
+Each ``return`` must show from its text alone that it gives ``n_out`` values, so that the rewritten
+function has no check that could raise: a numba function that may raise pays reference counting on
+every array it receives, which cost as much as the allocation saved. The function must be a plain,
+module-level function of four positional parameters without a closure, decorator, nested function or
+``global`` statement, in which the numpy module's name is not rebound, and whose file compiles to
+exactly the code object in memory (a file edited after import keeps the returning form). The kernel
+module (:mod:`nqcs.kernels.generated`) holds the rewritten text, compiled against the user module's
+globals (:func:`rebind`), and checks it against the function itself at two trial points before using it
+(:func:`nqcs.compile.pack.check_inplace`).
 """
 from __future__ import annotations
 
@@ -41,8 +43,9 @@ OUT = "_nqcs_out"
 
 
 def rebind(fn, globals_, module_name):
-    """``fn`` with ``globals_`` (the user module's namespace) as its globals and ``__module__`` set to the
-    generated module's name (so that numba's cache files of two kernel modules never share a name)."""
+    """``fn`` (defined by a generated module's text) with ``globals_``, the user module's namespace, as its
+    globals: the rewritten text reads the names the user's function reads. ``__module__`` stays the
+    generated module's, whose file holds the text (numba's cache files are named after that file)."""
     out = types.FunctionType(fn.__code__, globals_, fn.__name__)
     out.__module__ = module_name
     return out
