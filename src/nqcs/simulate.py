@@ -331,11 +331,7 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
     x0 = np.concatenate((xp0, xr0, xc0))
     if isinstance(zhat0, str):
         if zhat0 == "exact":
-            # e(0,0) = 0: the received outputs equal the live ones, and u_c is computed from them
-            z0, _ = evaluate.signals(model, 0.0, x0, np.zeros(model.n_z))
-            zh = np.zeros(model.n_z)
-            zh[: 2 * model.n_y] = z0[: 2 * model.n_y]
-            zhat_init, _ = evaluate.signals(model, 0.0, x0, zh)
+            zhat_init = None        # made where the reference engine runs (the compiled one makes its own)
         elif zhat0 == "zero":
             zhat_init = np.zeros(model.n_z)
         else:
@@ -408,6 +404,12 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
                               "kernel_shared": bool(prepared[3].get("kernel_shared"))}
         memo[ekey] = (used, prepared, reason, 0.0)          # compiled once: later runs pay nothing
     else:
+        if zhat_init is None:
+            # e(0,0) = 0: the received outputs equal the live ones, and u_c is computed from them
+            z0, _ = evaluate.signals(model, 0.0, x0, np.zeros(model.n_z))
+            zh = np.zeros(model.n_z)
+            zh[: 2 * model.n_y] = z0[: 2 * model.n_y]
+            zhat_init, _ = evaluate.signals(model, 0.0, x0, zh)
         raw = _rows_to_arrays(model, reference.run(
             model, t_final, x0, zhat_init, schedules, method=method, max_step=max_step, rtol=rtol, atol=atol,
             max_norm=max_norm, progress=progress, store_every=store_every))

@@ -29,7 +29,8 @@ def register(py):
     def is_arms(model, networked_uc: bool):
         sysm = model.system
         p, r, c, ff = sysm.plant, sysm.reference, sysm.controller, sysm.feedforward
-        ok = (p.dynamics is py.arms_dynamics and p.output is py.arms_output and r.dynamics is py.arms_dynamics
+        ok = (model.n_p == 4 and model.n_r == 4 and model.n_c == 0          # the fused flow's 8 states
+              and p.dynamics is py.arms_dynamics and p.output is py.arms_output and r.dynamics is py.arms_dynamics
               and r.output is py.arms_output and c.output is py.controller_output and c.n_states == 0
               and ff.output is py.feedforward_output
               and all(s_.params is p.params or all(np.array_equal(np.asarray(s_.params[k]), np.asarray(p.params[k]))
