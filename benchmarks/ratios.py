@@ -54,7 +54,7 @@ def main(argv=None):
         print(f"round {r + 1}: handwritten_numba_s {hand * 1e3:.2f} ms; "
               f"fast/hand {t['fast_s'] / hand:.2f} (goal <= 1.3); "
               f"user_w/fast {t['user_w_s'] / t['fast_s']:.2f} (goal <= 1.2), loops {t['user_w_loops_s'] / t['fast_s']:.2f}; "
-              f"generic/hand {t['generic_user_s'] / hand:.1f} (goal <= 2); "
+              f"generic/hand {t['generic_user_s'] / hand:.2f} (goal <= 2); "
               f"rk45 {t['rk45_s'] * 1e3:.2f} ms vs fast {t['fast_s'] * 1e3:.2f} ms", flush=True)
 
 

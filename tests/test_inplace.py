@@ -169,9 +169,9 @@ vec2 = st.lists(st.floats(-3, 3), min_size=2, max_size=2).map(np.array)
 @given(t=st.floats(0, 5), x=vec2, u=vec2, a=st.floats(-2, 2))
 def test_each_rewritten_form_writes_what_the_function_returns(t, x, u, a):
     for fn in REWRITTEN:
-        text = inplace_source(fn, "_ip", (2, 2, 2))
-        assert text is not None, fn.__name__
-        g = _python_form(fn, text)
+        got = inplace_source(fn, "_ip", (2, 2, 2))
+        assert got is not None, fn.__name__
+        g = _python_form(fn, got[0])
         out = np.full(2, np.nan)
         assert g(t, x.copy(), u.copy(), {"a": a}, out) is None
         want = fn(t, x.copy(), u.copy(), {"a": a})
@@ -179,12 +179,14 @@ def test_each_rewritten_form_writes_what_the_function_returns(t, x, u, a):
 
 
 def test_the_rewritten_text_writes_into_out_and_allocates_nothing():
-    text = inplace_source(f_elems, "_ip", (2, 2, 2))
+    text, checked = inplace_source(f_elems, "_ip", (2, 2, 2))
+    assert not checked
     assert f"def _ip(t, x, u, p, {OUT}):" in text
     assert "np.array" not in text and f"{OUT}[0] = _nqcs_t0" in text and f"{OUT}[1] = _nqcs_t1" in text
-    buf = inplace_source(f_buffer, "_ip", (2, 2, 2))
+    buf, checked = inplace_source(f_buffer, "_ip", (2, 2, 2))
+    assert checked                            # it writes at indices of its own: compiled with bounds checks
     assert "np.zeros" not in buf and f"out = {OUT}" in buf and f"{OUT}[:] = 0.0" in buf
-    assert "raise" not in text + buf          # nothing that could raise: numba then counts no references
+    assert "raise" not in text + buf          # no check of its own that could raise
 
 
 def test_shapes_outside_the_rewritten_ones_keep_the_returning_form():
@@ -246,10 +248,10 @@ def test_a_rewritten_form_that_disagrees_with_its_function_is_not_used(monkeypat
     real = inplace.inplace_source
 
     def wrong(fn, name, sizes):                 # a rewrite with a defect: the dynamics' elements swapped
-        text = real(fn, name, sizes)
-        if fn is pend_f and text is not None:
-            text = text.replace(f"{OUT}[0] = _nqcs_t0", f"{OUT}[0] = _nqcs_t1 + 1.0")
-        return text
+        got = real(fn, name, sizes)
+        if fn is pend_f and got is not None:
+            return got[0].replace(f"{OUT}[0] = _nqcs_t0", f"{OUT}[0] = _nqcs_t1 + 1.0"), got[1]
+        return got
 
     monkeypatch.setattr(inplace, "inplace_source", wrong)
     monkeypatch.setattr(generated, "_INPLACE_TEXT", {})
@@ -292,7 +294,7 @@ def test_no_allocation_per_right_hand_side(tmp_path):
 def test_the_text_compiles_with_numba_and_agrees(fn):
     import numba
 
-    text = inplace_source(fn, "_ip", (2, 2, 2))
+    text, _ = inplace_source(fn, "_ip", (2, 2, 2))
     g = numba.njit(_python_form(fn, text))
     x, u = np.array([0.3, -1.2]), np.array([0.5, 2.0])
     out = np.zeros(2)
@@ -306,3 +308,124 @@ def _typed():
     d = typed.Dict.empty(types.unicode_type, types.float64)
     d["a"] = 1.5
     return d
+
+
+# -- defects found by an adversarial check, each with the case that showed it ----------------------------------
+def g_two_buffers(t, x, u, p):
+    a = np.zeros(2)
+    b = np.zeros(2)
+    a[0], a[1] = x[0], x[1]
+    b[0], b[1] = 0.5 * x[0], 0.5 * x[1]
+    if t < 0.5:
+        return a
+    return b
+
+
+def test_two_returned_buffers_keep_the_returning_form():
+    # both would have been out: the writes into b overwrote a (fast 2 transmissions, reference 20)
+    assert inplace_source(g_two_buffers, "_ip", (2, 2, 2)) is None
+
+
+def f_sign(t, x, u, p):
+    return np.array([x[1], math.copysign(9.81, p["g"]) * math.sin(x[0]) - 0.1 * x[1] + u[0]])
+
+
+def test_a_parameter_of_minus_zero_is_not_the_cached_plus_zero():
+    kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0])
+    for g in (0.0, -0.0):
+        sysm = pendulum()
+        sysm = type(sysm)(plant=nqcs.System(2, 1, 2, dynamics=f_sign, output=pend_h, params={"g": g}),
+                          controller=sysm.controller, networks=sysm.networks)
+        assert_same(nqcs.simulate(sysm, 1.0, engine="fast", **kw), nqcs.simulate(sysm, 1.0, engine="reference", **kw))
+
+
+_ANNOTATED = '''
+import math
+import numpy as np
+import numpy.typing as npt
+
+DEFAULTS = {"g": 9.81}
+
+
+def f(t: float, x: npt.NDArray, u: npt.NDArray, p: dict = DEFAULTS) -> npt.NDArray:
+    θ = x[0]
+    return np.array([x[1], p["g"] * math.sin(θ) - 0.1 * x[1] + u[0]])
+
+
+def h(t, x, u, p):
+    return np.array([x[0], x[1]])
+'''
+
+
+def _user_model(mod):
+    base = pendulum()
+    return type(base)(plant=nqcs.System(2, 1, 2, dynamics=mod.f, output=mod.h, params={"g": 9.81}),
+                      controller=base.controller, networks=base.networks)
+
+
+def test_annotations_defaults_and_non_ascii_names_of_the_user_module(tmp_path, monkeypatch):
+    # the annotations named a global of the user's module, evaluated where the text ran: a NameError, kept in the
+    # cache for every later process
+    (tmp_path / "annotated_dyn.py").write_text(_ANNOTATED, encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    m = importlib.import_module("annotated_dyn")
+    text, _ = inplace_source(m.f, "_ip", (2, 1, 2))
+    assert "npt" not in text and "DEFAULTS" not in text and "θ" in text
+    sysm = _user_model(m)
+    assert 0 in _module(sysm)["INPLACE"]
+    kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0])
+    assert_same(nqcs.simulate(sysm, 1.0, engine="fast", **kw), nqcs.simulate(sysm, 1.0, engine="reference", **kw))
+
+
+def test_the_same_code_with_another_numpy_is_not_given_the_first_ones_rewrite(tmp_path, monkeypatch):
+    body = "\n\ndef f(t, x, u, p):\n    return np.array((x[1], p['g'] * math.sin(x[0]) - 0.1 * x[1] + u[0]))\n"
+    (tmp_path / "np_real.py").write_text("import math\nimport numpy as np" + body)
+    (tmp_path / "np_fake.py").write_text("import math\nimport np_wrap as np" + body)
+    (tmp_path / "np_wrap.py").write_text("import numpy\n\n\ndef array(v):\n    return numpy.array(v)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    real, fake = importlib.import_module("np_real"), importlib.import_module("np_fake")
+    assert real.f.__code__ == fake.f.__code__                  # CPython compares code without its file
+    from nqcs.kernels import generated
+
+    assert generated._inplace_text(real.f, 0, (2, 1, 2)) is not None
+    assert generated._inplace_text(fake.f, 0, (2, 1, 2)) is None   # its np is not numpy
+
+
+def h_past_the_end(t, x, u, p):
+    out = np.zeros(2)
+    out[0] = x[0]
+    out[1] = x[1]
+    if t > 0.3:
+        for k in range(2, 6):
+            out[k] = 1e300
+    return out
+
+
+def test_a_write_past_a_returned_buffer_is_an_index_error_in_both_engines():
+    base = pendulum()
+    sysm = type(base)(plant=nqcs.System(2, 1, 2, dynamics=pend_f, output=h_past_the_end, params={"g": 9.81}),
+                      controller=base.controller, networks=base.networks)
+    assert 1 in _module(sysm)["INPLACE"]
+    kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0])
+    for engine in ("fast", "reference"):
+        with pytest.raises(IndexError):
+            nqcs.simulate(sysm, 1.0, engine=engine, **kw)
+
+
+def mutating_phi(z, layout):
+    v = 0.0
+    for k in range(z.size):
+        v += z[k] * z[k]
+        z[k] = 100.0                 # writes into its argument: the engines must not quantize this
+    return v
+
+
+def test_a_phi_that_writes_into_z_changes_nothing_in_either_engine():
+    base = pendulum()
+    net = base.networks[0]
+    trig = nqcs.PaperETM(gamma=4.0, rho=0.5, lambda_bar=0.5, phi=mutating_phi)
+    import dataclasses
+
+    sysm = dataclasses.replace(base, networks=[dataclasses.replace(net, trigger=trig)])
+    kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0])
+    assert_same(nqcs.simulate(sysm, 1.0, engine="fast", **kw), nqcs.simulate(sysm, 1.0, engine="reference", **kw))

@@ -11,9 +11,9 @@ form (called, then copied after a length check) for anything else. ``n_out`` is 
 ``return np.array([e0, ..., e_{n_out-1}])`` (or ``np.asarray``, a tuple, ``dtype=float``)
     the elements are evaluated in order into temporaries, then written: ``out[0] = e0`` ...
 ``v = np.empty(n_out)`` / ``np.zeros(n_out)`` as a top-level statement (``n_out`` a literal), and ``return v``
-    ``v`` *is* ``out`` (zeroed for ``np.zeros``). The function's own writes into ``v`` are not checked,
-    as numba never checks them: a write past ``v`` lands in the kernel's next values where it landed
-    past the allocation before (undefined behaviour of the user's code either way)
+    ``v`` *is* ``out`` (zeroed for ``np.zeros``). Such a function is compiled with bounds checks: its own
+    writes into ``v`` are at indices it computes, and a write past ``out`` raises ``IndexError`` (as in
+    the reference engine) instead of changing the kernel's next values. Only one buffer may be returned
 ``return x.copy()`` / ``np.copy(u)`` of the state or input parameter (never rebound) of ``n_out`` values
     a loop of ``n_out`` copies
 
@@ -115,8 +115,10 @@ def _literal_int(node):
 
 
 def inplace_source(fn, name: str, sizes):
-    """The text of ``def <name>(t, x, u, p, _nqcs_out)``: ``fn`` writing its value into ``_nqcs_out``;
-    ``None`` when ``fn`` is not of a shape rewritten here (see the module). ``sizes = (n_x, n_u, n_out)``:
+    """``(text, checked)``: the text of ``def <name>(t, x, u, p, _nqcs_out)``, ``fn`` writing its value
+    into ``_nqcs_out``, and whether it must be compiled with bounds checks (it returns a buffer, into
+    which it writes at indices of its own); ``None`` when ``fn`` is not of a shape rewritten here (see
+    the module). ``sizes = (n_x, n_u, n_out)``:
     the lengths of ``x``, ``u`` and ``out`` in every call; each rewritten ``return`` must be seen to give
     ``n_out`` values from its text alone, so that the rewritten function needs no check that could raise
     (a function that may raise pays numba's reference counting on every array it receives)."""
@@ -173,6 +175,8 @@ def inplace_source(fn, name: str, sizes):
         else:
             return None
     used = {r.value.id for r, k in zip(returns, kinds) if k == "buffer"}
+    if len(used) > 1:
+        return None          # two buffers returned on different paths: both cannot be out
     line = lambda text: ast.parse(text).body[0]  # noqa: E731
 
     class _Rewrite(ast.NodeTransformer):
@@ -217,6 +221,11 @@ def inplace_source(fn, name: str, sizes):
                     ast.Return(value=None)]
 
     fd.name = name
-    fd.args.args.append(ast.arg(OUT))
+    # the parameters alone: annotations and defaults would be evaluated where the text is executed (the
+    # generated module), not in the user's module
+    fd.args = ast.arguments(posonlyargs=[], args=[ast.arg(a) for a in params] + [ast.arg(OUT)], vararg=None,
+                            kwonlyargs=[], kw_defaults=[], kwarg=None, defaults=[])
+    fd.returns = None
+    fd.type_comment = None
     fd = _Rewrite().visit(fd)
-    return ast.unparse(ast.fix_missing_locations(fd))
+    return ast.unparse(ast.fix_missing_locations(fd)), bool(used)

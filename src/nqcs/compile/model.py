@@ -140,7 +140,9 @@ def params_key(params):
     if not isinstance(params, dict):
         return None
     for k, v in params.items():
-        if isinstance(v, (bool, int, float)):
+        if isinstance(v, float):
+            items.append((k, float, np.float64(v).tobytes()))      # by its bits: -0.0 is not 0.0
+        elif isinstance(v, (bool, int)):
             items.append((k, type(v), v))
         elif isinstance(v, np.ndarray) and v.dtype.kind in "biuf":
             items.append((k, v.dtype.str, v.shape, v.tobytes()))

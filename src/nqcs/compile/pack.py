@@ -163,7 +163,7 @@ _CHECKED: dict = {}     # (kernel module, k) -> whether its in-place form agreed
 def check_inplace(mod, trials):
     """The indices of the user functions that ``mod`` runs in their in-place form
     (:mod:`nqcs.compile.inplace`) and whose in-place form does not compile or disagrees with the
-    function itself, at ``x = u = 0, t = 0`` and at a fixed point drawn once (``trials[k] = (numba
+    function itself, at ``x = u = 0, t = 0`` and at three fixed points drawn once (``trials[k] = (numba
     form, params, n_x, n_u, n_out)``). Checked once per module and process; a later process loads both
     forms from numba's cache."""
     from numba.core.errors import NumbaError
@@ -175,20 +175,25 @@ def check_inplace(mod, trials):
             jf, p, nx, nu, n_out = trials[k]
             rng = np.random.default_rng(12345)
             ok = True
-            for t, x, u in ((0.0, np.zeros(nx), np.zeros(nu)),
-                            (0.7, rng.standard_normal(nx), rng.standard_normal(nu))):
-                try:
-                    want = np.asarray(jf(t, x.copy(), u.copy(), p), float)
-                except Exception:  # noqa: BLE001 - a run-time error at the trial point is compared, not raised
-                    want = None
+            for t, x, u in ((0.0, np.zeros(nx), np.zeros(nu)), (0.1, rng.standard_normal(nx), rng.standard_normal(nu)),
+                            (0.7, rng.standard_normal(nx), rng.standard_normal(nu)),
+                            (2.3, 3.0 * rng.standard_normal(nx), 3.0 * rng.standard_normal(nu))):
+                # the in-place form first: where it writes past out (IndexError: it is compiled with bounds
+                # checks) the function itself would write past its own array, which is not called then
                 out = np.full(n_out, -1.0)
                 try:
                     getattr(mod, f"f{k}")(t, x.copy(), u.copy(), p, out)
                 except NumbaError:
                     ok = False
                     break
-                except Exception:  # noqa: BLE001
+                except IndexError:
+                    continue
+                except Exception:  # noqa: BLE001 - a run-time error at the trial point is compared, not raised
                     out = None
+                try:
+                    want = np.asarray(jf(t, x.copy(), u.copy(), p), float)
+                except Exception:  # noqa: BLE001
+                    want = None
                 if (want is None) != (out is None) or (want is not None and not np.array_equal(want, out,
                                                                                              equal_nan=True)):
                     ok = False
@@ -421,7 +426,13 @@ def prepare(model):
     from ..kernels.generated import build_kernel
 
     sizes = [tr[2:] for tr in trials] if trials else []
-    mod, cache_note = build_kernel(flow, pieces, sizes)
+    try:
+        mod, cache_note = build_kernel(flow, pieces, sizes)
+    except Exception:  # noqa: BLE001 - the in-place forms could not even be defined: the returning forms
+        if not sizes:
+            raise
+        sizes = []
+        mod, cache_note = build_kernel(flow, pieces, sizes)
     bad = check_inplace(mod, trials) if trials else ()
     if bad:                                  # a rewritten function that disagrees with its returning form
         mod, cache_note = build_kernel(flow, pieces, [None if k in bad else sz for k, sz in enumerate(sizes)])

@@ -221,7 +221,7 @@ def _load(text: str, key: str, notice=True):
     folder.mkdir(parents=True, exist_ok=True)
     name = f"nqcs_kernel_{key}"
     path = folder / f"{name}.py"
-    if not path.exists() or path.read_text() != text:
+    if not path.exists() or path.read_text(encoding="utf-8") != text:
         import warnings
 
         from ..errors import CompileNotice
@@ -231,13 +231,17 @@ def _load(text: str, key: str, notice=True):
             warnings.warn(CompileNotice(f"nqcs: compiling {what}; later processes load it from {folder})"),
                           stacklevel=user_stacklevel())
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".py")
-        with os.fdopen(fd, "w") as fh:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
         os.replace(tmp, path)
     spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod
-    spec.loader.exec_module(mod)
+    try:
+        spec.loader.exec_module(mod)
+    except BaseException:
+        sys.modules.pop(name, None)
+        raise
     _LOADED[key] = mod
     return mod
 
@@ -412,7 +416,7 @@ _INPLACE = '''
 
 
 _ip{k} = _inpl.rebind(_ip{k}, {g}, __name__)
-f{k} = njit(cache=_C)(_ip{k})
+f{k} = njit(cache=_C{bc})(_ip{k})
 g{k} = f{k}
 '''
 
@@ -548,14 +552,15 @@ def _hooks(pieces, indirect=False):
     return out
 
 
-_INPLACE_TEXT: dict = {}   # (code object, name, message) -> the rewritten text (nqcs.compile.inplace), per process
+_INPLACE_TEXT: dict = {}   # (function, code, index, sizes) -> its rewritten text (nqcs.compile.inplace), per process
 
 
 def _inplace_text(fn, k, sizes):
     from ..compile.inplace import inplace_source
 
-    key = (getattr(fn, "__code__", None), k, sizes)
-    if key[0] is None:
+    # the function object itself (its globals decide what its names are) and its code (which may be replaced)
+    key = (fn, getattr(fn, "__code__", None), k, sizes)
+    if key[1] is None:
         return None
     if key not in _INPLACE_TEXT:
         _INPLACE_TEXT[key] = inplace_source(fn, f"_ip{k}", sizes)
@@ -598,7 +603,8 @@ def build_kernel(flow, pieces=(), inplace=()):
             ip = (None if into or sz is None or getattr(nb, "py_func", None) is not py
                   else _inplace_text(py, k, tuple(sz)))
             if ip is not None:
-                body.append(_INPLACE.format(k=k, text=ip, g=refs.globals_of(f"G{k}", py)))
+                body.append(_INPLACE.format(k=k, text=ip[0], g=refs.globals_of(f"G{k}", py),
+                                            bc=", boundscheck=True" if ip[1] else ""))
                 done.append(k)
                 continue
             refs.add(f"f{k}", py, nb)

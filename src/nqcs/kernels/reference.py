@@ -264,7 +264,9 @@ def _sample(model, net, t, j, x, zhat, m_all):
     node_err = np.array([np.linalg.norm(ei[s]) for s in sl])
     node, net.proto = spec.network.protocol.checked_select(net.proto, net.kappa, node_err)
     m_i = m_all[spec.gidx]
-    out = spec.network.trigger.evaluate(zi, ei, net.mu.copy(), m_i, net.kappa, spec.layout)
+    # copies, as the compiled engine passes: a trigger (or its W, phi) that writes into its arguments
+    # changes nothing the engine reads after it (zi is quantized below)
+    out = spec.network.trigger.evaluate(zi.copy(), ei.copy(), net.mu.copy(), m_i, net.kappa, spec.layout)
     try:
         if isinstance(out, (bool, np.bool_)) or getattr(out, "dtype", None) == np.bool_:
             raise TypeError                  # a decision, not Gamma_i: False would read as 0 >= 0, "transmit"
