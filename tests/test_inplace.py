@@ -405,11 +405,29 @@ def test_a_write_past_a_returned_buffer_is_an_index_error_in_both_engines():
     base = pendulum()
     sysm = type(base)(plant=nqcs.System(2, 1, 2, dynamics=pend_f, output=h_past_the_end, params={"g": 9.81}),
                       controller=base.controller, networks=base.networks)
-    assert 1 in _module(sysm)["INPLACE"]
     kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0])
-    for engine in ("fast", "reference"):
-        with pytest.raises(IndexError):
-            nqcs.simulate(sysm, 1.0, engine=engine, **kw)
+    # seen at a trial point (t = 0.7): the compiled engine steps aside, and the run is the reference engine's
+    with pytest.warns(nqcs.FallbackWarning, match="indexes past"), pytest.raises(IndexError):
+        nqcs.simulate(sysm, 1.0, engine="fast", **kw)
+    with pytest.raises(IndexError):
+        nqcs.simulate(sysm, 1.0, engine="reference", **kw)
+    # where no trial point reaches it, the in-place form's bounds checks raise in the compiled engine itself
+    late = type(base)(plant=nqcs.System(2, 1, 2, dynamics=pend_f, output=h_late_past_the_end, params={"g": 9.81}),
+                      controller=base.controller, networks=base.networks)
+    assert 1 in _module(late)["INPLACE"]
+    with pytest.raises(IndexError):
+        nqcs.simulate(late, 3.5, engine="fast", **kw)
+    with pytest.raises(IndexError):
+        nqcs.simulate(late, 3.5, engine="reference", **kw)
+
+
+def h_late_past_the_end(t, x, u, p):
+    out = np.zeros(2)
+    out[0] = x[0]
+    out[1] = x[1]
+    if t > 3.0:                          # after every trial point
+        out[2] = 1.0
+    return out
 
 
 def mutating_phi(z, layout):
@@ -429,3 +447,33 @@ def test_a_phi_that_writes_into_z_changes_nothing_in_either_engine():
     sysm = dataclasses.replace(base, networks=[dataclasses.replace(net, trigger=trig)])
     kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0])
     assert_same(nqcs.simulate(sysm, 1.0, engine="fast", **kw), nqcs.simulate(sysm, 1.0, engine="reference", **kw))
+
+
+def f_reads_past_u(t, x, u, p):
+    k = 1 if t > 0.5 else 0              # u has one value: u[1] is past its end
+    return np.array([x[1], p["g"] * math.sin(x[0]) - 0.1 * x[1] + u[k]])
+
+
+def test_a_read_past_an_input_is_never_a_silent_answer_of_the_compiled_engine():
+    # numba checks no bounds: the compiled form read what lay past u and finished "ok", the reference raised
+    base = pendulum()
+    sysm = type(base)(plant=nqcs.System(2, 1, 2, dynamics=f_reads_past_u, output=pend_h, params={"g": 9.81}),
+                      controller=base.controller, networks=base.networks)
+    kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0])
+    for engine in ("fast", "auto"):
+        with pytest.warns(nqcs.FallbackWarning, match="indexes past an array at t = 0.7"):
+            got = nqcs.simulate(sysm, 0.4, engine=engine, **kw)
+        assert got.meta["engine"] == "reference"
+    with pytest.raises(IndexError):
+        nqcs.simulate(sysm, 1.0, engine="reference", **kw)
+
+
+def test_a_constant_edited_from_0_to_minus_0_after_import_keeps_the_returning_form(tmp_path, monkeypatch):
+    src = ("import math\nimport numpy as np\n\n\ndef f(t, x, u, p):\n"
+           "    return np.array([x[1], math.copysign(3.0, 0.0) * x[0]])\n")
+    mod = tmp_path / "signed_zero_dyn.py"
+    mod.write_text(src)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    m = importlib.import_module("signed_zero_dyn")
+    mod.write_text(src.replace("copysign(3.0, 0.0)", "copysign(3.0, -0.0)"))
+    assert inplace_source(m.f, "_ip", (2, 1, 2)) is None          # 0.0 == -0.0, but not the same constant

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import ast
 import inspect
+import struct
 import tokenize
 import types
 
@@ -52,18 +53,29 @@ def rebind(fn, globals_, module_name):
 
 
 def _same_code(a, b) -> bool:
-    if not (a.co_code == b.co_code and a.co_names == b.co_names and a.co_varnames == b.co_varnames
+    """``a`` and ``b`` are the same code: bytecode, names and constants, the constants compared by their
+    values *and* kinds (``0.0`` is not ``-0.0``, ``1`` is not ``True``: Python's ``==`` says they are)."""
+    return (a.co_code == b.co_code and a.co_names == b.co_names and a.co_varnames == b.co_varnames
             and a.co_freevars == b.co_freevars and a.co_cellvars == b.co_cellvars
             and a.co_argcount == b.co_argcount and a.co_kwonlyargcount == b.co_kwonlyargcount
-            and len(a.co_consts) == len(b.co_consts)):
+            and _same_const(a.co_consts, b.co_consts))
+
+
+def _same_const(x, y) -> bool:
+    if type(x) is not type(y):
         return False
-    for x, y in zip(a.co_consts, b.co_consts):
-        if isinstance(x, types.CodeType) or isinstance(y, types.CodeType):
-            if not (isinstance(x, types.CodeType) and isinstance(y, types.CodeType) and _same_code(x, y)):
-                return False
-        elif type(x) is not type(y) or not (x == y or (x != x and y != y)):
-            return False
-    return True
+    if isinstance(x, types.CodeType):
+        return _same_code(x, y)
+    if isinstance(x, float):
+        return struct.pack("<d", x) == struct.pack("<d", y)         # by its bits: signed zeros, NaNs
+    if isinstance(x, complex):
+        return _same_const(x.real, y.real) and _same_const(x.imag, y.imag)
+    if isinstance(x, tuple):
+        return len(x) == len(y) and all(_same_const(a, b) for a, b in zip(x, y))
+    if isinstance(x, frozenset):
+        key = lambda v: (type(v).__name__, repr(v))  # noqa: E731 - repr tells -0.0 from 0.0
+        return sorted(map(key, x)) == sorted(map(key, y))
+    return x == y
 
 
 def _parse(fn):

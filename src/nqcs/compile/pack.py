@@ -154,7 +154,38 @@ def _twin_user(fn, system, where, n_x, n_u, n_out):
                             "1-d float numpy array (e.g. np.array([...]))")
     if out.size != n_out:
         raise NotCompilable(f"{where}: compiled function returned {out.size} values, expected {n_out}")
+    _check_reads(fn, jf, p, system, where, n_x, n_u)
     return jf, p, False
+
+
+def _trial_points(n_x, n_u):
+    """``(t, x, u)`` at which a user function is tried before a run: the origin and three fixed draws."""
+    rng = np.random.default_rng(12345)
+    return ((0.0, np.zeros(n_x), np.zeros(n_u)), (0.1, rng.standard_normal(n_x), rng.standard_normal(n_u)),
+            (0.7, rng.standard_normal(n_x), rng.standard_normal(n_u)),
+            (2.3, 3.0 * rng.standard_normal(n_x), 3.0 * rng.standard_normal(n_u)))
+
+
+def _check_reads(fn, jf, p, system, where, n_x, n_u):
+    """numba checks no bounds: a function that indexes past one of its arrays reads whatever lies there
+    and goes on, where Python (the reference engine) raises ``IndexError``. Tried at the trial points,
+    in Python and compiled: an ``IndexError`` of Python's that the compiled form does not raise makes the
+    model NotCompilable (the compiled engine would give a wrong answer without a word). Only caught
+    where a trial point reaches it."""
+    for t, x, u in _trial_points(n_x, n_u):
+        try:
+            with np.errstate(all="ignore"):
+                fn(t, x.copy(), u.copy(), system.params)
+        except IndexError as err:
+            try:
+                jf(t, x.copy(), u.copy(), p)
+            except Exception:  # noqa: BLE001 - the compiled form fails too: its error shows in the run
+                continue
+            raise NotCompilable(f"{where}: {getattr(fn, '__qualname__', fn)!r} indexes past an array at t = {t:g} "
+                                f"(Python: IndexError: {err}); numba checks no bounds, so the compiled engine "
+                                "would read whatever lies there") from None
+        except Exception:  # noqa: BLE001 - other run-time errors at a trial point are the run's business
+            continue
 
 
 _CHECKED: dict = {}     # (kernel module, k) -> whether its in-place form agreed with the returning one
@@ -173,11 +204,8 @@ def check_inplace(mod, trials):
         key = (mod.__name__, k)
         if key not in _CHECKED:
             jf, p, nx, nu, n_out = trials[k]
-            rng = np.random.default_rng(12345)
             ok = True
-            for t, x, u in ((0.0, np.zeros(nx), np.zeros(nu)), (0.1, rng.standard_normal(nx), rng.standard_normal(nu)),
-                            (0.7, rng.standard_normal(nx), rng.standard_normal(nu)),
-                            (2.3, 3.0 * rng.standard_normal(nx), 3.0 * rng.standard_normal(nu))):
+            for t, x, u in _trial_points(nx, nu):
                 # the in-place form first: where it writes past out (IndexError: it is compiled with bounds
                 # checks) the function itself would write past its own array, which is not called then
                 out = np.full(n_out, -1.0)
