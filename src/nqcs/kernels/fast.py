@@ -34,7 +34,6 @@ import warnings
 
 import numpy as np
 from numba import njit
-from numba.extending import overload
 from numba.core.errors import NumbaExperimentalFeatureWarning
 
 from ..errors import Status
@@ -275,33 +274,12 @@ def keep_alive(a):
     """Nothing: a use of ``a`` that keeps it alive until here (its borrowed copies are used before)."""
 
 
-def state_size(rhs, x):
-    """The length of the state: a constant of the compiled code where the flow map ``rhs`` declares it
-    (its dispatcher's ``nqcs_n_x``, set in the flow's own module, so that the kernel's cache key covers
-    it), else ``x.size``. With a constant, the integrator's loops over the state have a fixed length
-    (unrolled by LLVM: about 4 % of the robot arms' run)."""
-    return x.size
-
-
-@overload(state_size, inline="always")
-def _state_size(rhs, x):
-    n = getattr(getattr(rhs, "dispatcher", None), "nqcs_n_x", None)
-    if isinstance(n, int) and not isinstance(n, bool):
-        def fixed(rhs, x):
-            return n
-        return fixed
-
-    def size(rhs, x):
-        return x.size
-    return size
-
-
 @njit(inline="always")
 def rk4(rhs, sig, P, mask, t0, t1, x, zhat, max_step, max_norm, k1, k2, k3, k4, xt, z, cin):
     """RK4 in equal steps of at most ``max_step`` from ``t0`` to ``t1``; returns ``(t reached, ok)``."""
     n = max(1, math.ceil((t1 - t0) / max_step - 1e-9))
     dt = (t1 - t0) / n
-    nx = state_size(rhs, x)
+    nx = x.size
     # _bad's test, in the update loop: |v| <= lim fails exactly for a non-finite v or |v| > max_norm
     lim = max_norm if max_norm < math.inf else _HUGE
     ok = True

@@ -92,10 +92,6 @@ def arms_rhs(t, x, zhat, mask, P, dx, z, cin):
     _arms_f(a, b, c, x, 4, v, v, dx, 4)
 
 
-#: eight states (plant and reference): the kernel's integrator loops get this fixed length (fast.state_size)
-arms_rhs.nqcs_n_x = 8
-
-
 @njit(cache=True, inline="always")
 def arms_rhs_live(t, x, zhat, mask, P, dx, z, cin):
     """Flow map of the arms' closed loop when some ``u_c`` entry reaches the plant directly."""
@@ -105,6 +101,3 @@ def arms_rhs_live(t, x, zhat, mask, P, dx, z, cin):
     u1 = (zhat[11] if mask[11] else z[11]) + (zhat[9] if mask[9] else z[9])
     _arms_f(a, b, c, x, 0, u0, u1, dx, 0)
     _arms_f(a, b, c, x, 4, z[8], z[9], dx, 4)
-
-
-arms_rhs_live.nqcs_n_x = 8
