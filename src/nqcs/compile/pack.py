@@ -171,8 +171,9 @@ def _check_reads(fn, jf, p, system, where, n_x, n_u):
     and goes on, where Python (the reference engine) raises ``IndexError``. Tried at the trial points,
     in Python and compiled: an ``IndexError`` of Python's that the compiled form does not raise makes the
     model NotCompilable (the compiled engine would give a wrong answer without a word). Only caught
-    where a trial point reaches it."""
-    for t, x, u in _trial_points(n_x, n_u):
+    where a trial point reaches it. The far point (``3 N(0, 1)``) is left out here: a table indexed by the
+    state may end where the run never goes."""
+    for t, x, u in _trial_points(n_x, n_u)[:3]:
         try:
             with np.errstate(all="ignore"):
                 fn(t, x.copy(), u.copy(), system.params)
