@@ -122,7 +122,12 @@ def _memo_addresses(fns):
     overload, once compiled, never changes, so for nqcs's own generated dispatchers the answer is
     remembered; every other object goes to numba's functions as before.
     """
-    from numba.experimental import function_type as ft
+    try:
+        from numba.experimental import function_type as ft
+    except ImportError:  # pragma: no cover - another numba: its lookups as they are
+        return
+    if not (callable(getattr(ft, "_get_wrapper_address", None)) and callable(getattr(ft, "_get_jit_address", None))):
+        return  # pragma: no cover - another numba
 
     for f in fns:
         if id(f) not in _OURS:
