@@ -295,6 +295,9 @@ def _trial(mod, k, p, args):
         raise NotCompilable(f"{p.where}: {name} returns {out!r}; quantize must return an array of the input's shape")
 
 
+_PIECES_TRIED: set = set()   # (kernel module, argument types, nodes): its pieces' trial calls passed
+
+
 def _hook_trials(mod, pieces, HP, S, n_nodes):
     """Compile the hooks (with the argument types the kernel uses) so that a typing fault names its piece."""
     from numba.core.errors import NumbaError
@@ -465,7 +468,10 @@ def prepare(model):
     bad = check_inplace(mod, trials) if trials else ()
     if bad:                                  # a rewritten function that disagrees with its returning form
         mod, cache_note = build_kernel(flow, pieces, [None if k in bad else sz for k, sz in enumerate(sizes)])
-    if pieces:
+    from ..kernels.indirect import _fingerprint
+
+    tried = (mod.__name__, _fingerprint((HP, S)), tuple(n_nodes)) if pieces else None
+    if pieces and tried not in _PIECES_TRIED:
         mu_all = np.array(mu0, float)
         for k, pc in enumerate(pieces):
             if pc.role == "quant":
@@ -486,6 +492,9 @@ def prepare(model):
         # its own fields would otherwise start the run one call ahead)
         _hook_trials(mod, pieces, tuple(a.copy() for a in HP) if flow[0] == "indirect" else
                      tuple((lay, _fresh(sv)) for lay, sv in HP), S, n_nodes)
+        if len(_PIECES_TRIED) > 256:
+            _PIECES_TRIED.clear()
+        _PIECES_TRIED.add(tried)         # tried once per module and argument types in this process
     if flow[0] == "indirect":
         from ..kernels.indirect import IndirectKernel
 
