@@ -169,69 +169,65 @@ def inplace_source(fn, name: str, sizes):
                 buffers[v] = st
     # x.copy() / np.copy(x) of the state or input parameter, never rebound, of n_out values
     copyable = {params[1]: n_x, params[2]: n_u}
-    kinds = []
+    plan = {}                # each return -> what replaces it: ("elems", its elements), ("buffer",), ("copy", name)
     for r in returns:
         v = r.value
         if (isinstance(v, ast.Call) and _is_np(v.func, ("array", "asarray"), fn) and len(v.args) == 1
                 and isinstance(v.args[0], (ast.List, ast.Tuple)) and len(v.args[0].elts) == n_out
                 and not any(isinstance(e, ast.Starred) for e in v.args[0].elts) and _float_kw(v, fn)):
-            kinds.append("elems")
+            plan[r] = ("elems", v.args[0].elts)
         elif isinstance(v, ast.Name) and v.id in buffers:
-            kinds.append("buffer")
+            plan[r] = ("buffer", v.id)
         elif isinstance(v, ast.Call) and not v.keywords:
             src = (v.func.value if isinstance(v.func, ast.Attribute) and v.func.attr == "copy" and not v.args
                    else v.args[0] if _is_np(v.func, ("copy",), fn) and len(v.args) == 1 else None)
             if not (isinstance(src, ast.Name) and copyable.get(src.id) == n_out and src.id not in stores):
                 return None
-            kinds.append("copy")
+            plan[r] = ("copy", src.id)
         else:
             return None
-    used = {r.value.id for r, k in zip(returns, kinds) if k == "buffer"}
+    used = {what[1] for what in plan.values() if what[0] == "buffer"}
     if len(used) > 1:
         return None          # two buffers returned on different paths: both cannot be out
     line = lambda text: ast.parse(text).body[0]  # noqa: E731
+    done = []
 
-    class _Rewrite(ast.NodeTransformer):
-        def visit_FunctionDef(self, node):
-            node.body = self._block(node.body)
-            return node
+    def ret(r):
+        kind, what = plan[r]
+        done.append(r)
+        if kind == "elems":            # evaluated in order, then written
+            st = [ast.Assign(targets=[ast.Name(f"_nqcs_t{k}", ast.Store())], value=e) for k, e in enumerate(what)]
+            st += [line(f"{OUT}[{k}] = _nqcs_t{k}") for k in range(len(what))]
+        elif kind == "copy":
+            st = [line(f"for _nqcs_i in range({n_out}):\n    {OUT}[_nqcs_i] = {what}[_nqcs_i]")]
+        else:                          # the buffer is out already
+            st = []
+        return st + [ast.Return(value=None)]
 
-        def _block(self, body):
-            out = []
-            for st in body:
-                if st in buffers.values() and st.targets[0].id in used:
-                    out.append(line(f"{st.targets[0].id} = {OUT}"))
-                    if st.value.func.attr == "zeros":
-                        out.append(line(f"{OUT}[:] = 0.0"))
-                    continue
-                if isinstance(st, ast.Return):
-                    out.extend(self._ret(st))
-                    continue
-                for field in ("body", "orelse", "finalbody"):
-                    if isinstance(getattr(st, field, None), list):
-                        setattr(st, field, self._block(getattr(st, field)))
-                if isinstance(st, ast.Try):
-                    for h in st.handlers:
-                        h.body = self._block(h.body)
-                if isinstance(st, ast.Match):
-                    for c in st.cases:
-                        c.body = self._block(c.body)
-                out.append(st)
-            return out
+    def block(body):
+        out = []
+        for st in body:
+            if st in buffers.values() and st.targets[0].id in used:
+                out.append(line(f"{st.targets[0].id} = {OUT}"))
+                if st.value.func.attr == "zeros":
+                    out.append(line(f"{OUT}[:] = 0.0"))
+                continue
+            if isinstance(st, ast.Return):
+                out.extend(ret(st))
+                continue
+            for field in ("body", "orelse", "finalbody"):
+                if isinstance(getattr(st, field, None), list):
+                    setattr(st, field, block(getattr(st, field)))
+            for h in getattr(st, "handlers", ()) or ():          # try / try*
+                h.body = block(h.body)
+            for c in getattr(st, "cases", ()) or ():             # match
+                c.body = block(c.body)
+            out.append(st)
+        return out
 
-        def _ret(self, r):
-            v = r.value
-            if isinstance(v, ast.Name):                                  # return <buffer>: already out
-                return [ast.Return(value=None)]
-            if v.func.attr in ("array", "asarray"):
-                elts = v.args[0].elts
-                st = [ast.Assign(targets=[ast.Name(f"_nqcs_t{k}", ast.Store())], value=e) for k, e in enumerate(elts)]
-                st += [line(f"{OUT}[{k}] = _nqcs_t{k}") for k in range(len(elts))]
-                return st + [ast.Return(value=None)]
-            src = (v.func.value if v.func.attr == "copy" and not v.args else v.args[0]).id
-            return [line(f"for _nqcs_i in range({n_out}):\n    {OUT}[_nqcs_i] = {src}[_nqcs_i]"),
-                    ast.Return(value=None)]
-
+    fd.body = block(fd.body)
+    if len(done) != len(returns):
+        return None          # a return this walk did not reach (a statement of a kind it does not know)
     fd.name = name
     # the parameters alone: annotations and defaults would be evaluated where the text is executed (the
     # generated module), not in the user's module
@@ -239,5 +235,4 @@ def inplace_source(fn, name: str, sizes):
                             kwonlyargs=[], kw_defaults=[], kwarg=None, defaults=[])
     fd.returns = None
     fd.type_comment = None
-    fd = _Rewrite().visit(fd)
     return ast.unparse(ast.fix_missing_locations(fd)), bool(used)
