@@ -264,7 +264,7 @@ def test_linear_family_with_a_dynamic_controller():
     sysm = nqcs.NetworkedSystem(plant=linear_plant(), controller=ctrl, networks=nets,
                                 feedforward=nqcs.System.static_gain([[0.0, 0.0]]))
     pk = pack.prepare(compile_model(sysm))[3]
-    assert sys.modules[pk["kernel"].__module__].rhs is _nbfuncs.linear_rhs and pk["kernel_cache"].startswith("cached")
+    assert sys.modules[pk["kernel"].__module__]._frhs is _nbfuncs.linear_rhs and pk["kernel_cache"].startswith("cached")
     kw = dict(xp0=[1.0, -1.0], xr0=[0.2, 0.1], xc0=[0.3])
     assert_same(nqcs.simulate(sysm, 4.0, engine="fast", **kw), nqcs.simulate(sysm, 4.0, engine="reference", **kw))
 
@@ -287,8 +287,11 @@ def test_compiled_kernels_are_loaded_from_the_disk_cache_by_a_new_process(tmp_pa
     code = ("import nqcs\nfrom nqcs.examples import robot_arms as ra\n"
             "s = ra.build('rr', 'event', T=0.01, Delta=0.0015)\n"
             "r = nqcs.simulate(s, 0.2, xp0=ra.XP0, xr0=ra.XR0, engine='fast')\nassert r.meta['engine'] == 'fast'\n"
-            "print('INFO', r.meta['engine_info'])\n")
+            "print('INFO', r.meta['engine_info'])\n"
+            "from nqcs.kernels import fast\nprint('RK45', len(fast.rk45.overloads))\n")
     first, second = _two_processes(code, tmp_path)
+    # an RK4 run compiles the module's RK4 kernel only: the Dormand-Prince flow is pruned from it before typing
+    assert "RK45 0" in first
     # the fused arms kernel is generated in nqcs's cache folder (nqcs.kernels.generated) and saved by numba
     assert "data saved" in first and "nqcs_kernel_" in first
     loaded = [ln for ln in second.splitlines() if "data loaded" in ln]

@@ -367,7 +367,7 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
 
         from .kernels import driver
 
-        kern = prepared[3]["kernel"]
+        kern = driver.kernel_of(prepared[3], method)
         n_before = _compile_count(kern)
         t0 = time.perf_counter()
 

@@ -498,9 +498,9 @@ def prepare(model):
     if flow[0] == "indirect":
         from ..kernels.indirect import IndirectKernel
 
-        kern = IndirectKernel.of(mod)
+        kern, kern45 = IndirectKernel.of(mod, "kernel"), IndirectKernel.of(mod, "kernel_rk45")
     else:
-        kern = mod.kernel
+        kern, kern45 = mod.kernel, mod.kernel_rk45
     I = np.int64  # noqa: E741
     F = np.float64
     packed = dict(
@@ -512,6 +512,6 @@ def prepare(model):
         phi_code=np.array(phi_code, I), eta_p=np.array(eta_p, I), eta_r=np.array(eta_r, I),
         eta_off=np.array(eta_off, I), pair_p=np.array(pair_p, I), pair_r=np.array(pair_r, I),
         pair_off=np.array(pair_off, I), tau0=np.array(tau0, F))
-    packed.update(kernel=kern, kernel_cache=cache_note, HP=HP, S=S, pieces=tuple(pc.where for pc in pieces),
+    packed.update(kernel=kern, kernel_rk45=kern45, kernel_cache=cache_note, HP=HP, S=S, pieces=tuple(pc.where for pc in pieces),
                   kernel_shared=flow[0] == "indirect")
     return None, None, P, packed

@@ -85,6 +85,12 @@ def run(model, t_final, x0, zhat0, schedules, *, method="rk4", max_step=1e-3, rt
 #: The kernel's integration methods.
 _METHODS = {"rk4": 0, "rk45": 1}
 
+
+def kernel_of(pk, method):
+    """The prepared model's kernel for an integration method (a name of :data:`_METHODS` or its code): each
+    kernel module has one per method, compiled at its first run (an RK4 kernel never compiles RK45)."""
+    return pk["kernel"] if _METHODS.get(method, method) == 0 else pk["kernel_rk45"]
+
 #: Runs with more sampling instants than this go to a worker thread (see :func:`_interruptible`).
 _THREAD_SAMPLES = 20_000
 
@@ -158,7 +164,7 @@ def _call_kernel(pk, P, model, x, zhat, opts, mu, times, arrivals, s_off, R, E, 
         from ..compile.pack import _fresh
 
         HP = tuple((lay, _fresh(sv)) for lay, sv in HP)
-    return pk["kernel"](
+    return kernel_of(pk, opts[4])(
         P, HP, pk["S"].copy(), model.n_p, model.n_r, model.mask, x, zhat, mu, opts,
         tuple(pk[k] for k in TABLES), (times, arrivals, s_off), tuple(R[k] for k in ROWS), tuple(E[k] for k in EVENTS),
         underflow, info)

@@ -414,7 +414,16 @@ def rk45(rhs, P, mask, t0, t1, x, zhat, hbox, rtol, atol, max_step, max_norm, K,
     return t1, True
 
 
-@njit
+#: The token :mod:`nqcs.kernels.generated` replaces by ``True`` (the kernel ``kernel_rk45``) or ``False``
+#: (``kernel``, RK4 only): numba prunes the untaken branch before typing, so a kernel for RK4 never compiles
+#: the Dormand-Prince flow (about 1.5 s of a cold compile).
+_WITH_RK45 = True
+
+
+# The hybrid loop as *source*: never compiled here. Every kernel module (nqcs.kernels.generated) contains
+# this body as its own ``kernel`` function, the seven functions it calls bound there: one function for
+# numba to type and LLVM to optimise, where a wrapper calling a compiled body made LLVM optimise and emit
+# the body twice (once for the body, once again linked into the wrapper: about 2 s of a cold compile).
 def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x, zhat, mu, opts, tab, sched, R, E,
                  underflow, info):
     """The hybrid loop of eq (13); fills the row and event buffers; returns ``(n_rows, n_events, status)``.
@@ -426,6 +435,10 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     and receives ``t, j`` and ``max |eta|`` in entries 0, 1 and 3 (the network of an error in 2).
     """
     t_final, max_step, max_norm, store_every, method, rtol, atol = opts
+    # the caller's arrays outlive the call: used borrowed (kernels._borrow), so that no path out of the loop
+    # (a break, the return) counts references to each of them; that was most of the kernel's LLVM code
+    tab, sched, R, E = borrowed((tab, sched, R, E))
+    mu, underflow, info, S = borrowed((mu, underflow, info, S))
     (gidx, g_off, nd_lo, nd_hi, nd_off, q_kind, q_n, q_m, z_omega, z_min, z_out, proto, trig, t_gamma, t_rho, t_lam,
      t_omega, w_code, w_bits, phi_code, eta_p, eta_r, eta_off, pair_p, pair_r, pair_off, tau0) = tab
     times, arrivals, s_off = sched
@@ -446,26 +459,26 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
             np.empty(mu.size))
     k1, k2, k3, k4, xt, K, xn, z, cin, zb, eb, mb, mmb, errb = borrowed(work)
     x, zhat, mask = borrowed((x, zhat, mask))
-    hbox = np.full(1, np.nan)          # the step carried across events (method 1)
-    m_all = np.zeros(nz)
-    kidx = np.zeros(N, np.int64)       # next sampling instant
-    bb = np.zeros(N, np.int64)
-    kap = np.zeros(N, np.int64)
-    tlast = np.full(N, np.nan)
-    taus = np.empty(N)
-    fl_node = np.zeros(N, np.int64)
-    fl_tx = np.zeros(N, np.bool_)
-    fl_sat = np.zeros(N, np.bool_)
-    payload = np.zeros(nz)             # per global index, the in-flight quantized values
-    ei = np.empty(nz)
-    zi = np.empty(nz)
-    pay_loc = np.empty(nz)
+    # the loop's own state, kept alive with `work` and used borrowed too
+    own = (np.full(1, np.nan),         # hbox: the step carried across events (method 1)
+           np.zeros(nz),               # m_all
+           np.zeros(N, np.int64),      # kidx: next sampling instant
+           np.zeros(N, np.int64),      # bb
+           np.zeros(N, np.int64),      # kap
+           np.full(N, np.nan),         # tlast
+           np.empty(N),                # taus
+           np.zeros(N, np.int64),      # fl_node
+           np.zeros(N, np.bool_),      # fl_tx
+           np.zeros(N, np.bool_),      # fl_sat
+           np.zeros(nz),               # payload: per global index, the in-flight quantized values
+           np.empty(nz), np.empty(nz), np.empty(nz))       # ei, zi, pay_loc
+    hbox, m_all, kidx, bb, kap, tlast, taus, fl_node, fl_tx, fl_sat, payload, ei, zi, pay_loc = borrowed(own)
     # the network-local arguments of user pieces, (re)made only where one is called (an assignment in the
     # loop on the other path would cost a refcount pair per event)
     z_loc = e_loc = mu_loc = m_loc = np.empty(0)
     t = 0.0
-    j = 0
-    n_rows = 0
+    j = np.int64(0)                    # not the literal 0: _store is typed once, not once per literal
+    n_rows = np.int64(0)
     n_ev = 0
     calls = 0
     last_kept = False
@@ -542,6 +555,8 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
         if t_stop > t:
             if method == 0:
                 tt, ok = rk4(rhs, sig, P, mask, t, t_stop, x, zhat, max_step, max_norm, k1, k2, k3, k4, xt, z, cin)
+            elif not _WITH_RK45:               # never taken: the driver runs method 1 with kernel_rk45
+                tt, ok = t, False
             else:
                 tt, ok = rk45(rhs, P, mask, t, t_stop, x, zhat, hbox, rtol, atol, max_step, max_norm, K, xt, xn, z,
                               cin)
@@ -788,4 +803,5 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     info[1] = j
     info[3] = max_eta
     keep_alive(work)
+    keep_alive(own)
     return n_rows, n_ev, status

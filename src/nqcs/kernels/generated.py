@@ -303,6 +303,23 @@ def rhs(t, x, zhat, mask, B, dx, z, cin):
 '''
 
 
+# the kernel's two flow functions in a kernel of its own: the flow inlined into one function each, which the
+# kernel calls. The kernel never inlines them itself: at its ten call sites of sig and four of rhs (RK4's
+# stages) numba would copy the flow's IR into the loop, and that made a cold compile about 2.5 s longer with the
+# same run time (the paper's case)
+_FLOW_DIRECT = '''
+
+@njit(cache=_C)
+def sig(t, x, zhat, mask, P, z, cin):
+    _self._fsig(t, x, zhat, mask, P, z, cin)
+
+
+@njit(cache=_C)
+def rhs(t, x, zhat, mask, P, dx, z, cin):
+    _self._frhs(t, x, zhat, mask, P, dx, z, cin)
+'''
+
+
 def indirect_params(kind, P):
     """``(B, q)``: the packed parameters ``P`` of a flow of ``kind`` (``"user"``, ``"linear"``, ``"fused"``) as
     one float vector and the expression that rebuilds ``P`` from it; ``None`` when a value cannot go."""
@@ -433,14 +450,52 @@ def g{k}(t, x, u, p, out):
 '''
 
 
-_KERNEL = '''
+_HOOKS = ("rhs", "sig", "hw", "hphi", "hgam", "hsel", "hq")      # the body's first seven parameters
+_BODY: list = []
 
-@njit(cache=_C, nogil=True)
-def kernel(P, HP, S, *args):
-    # the packed parameters outlive the call: passed on borrowed, without reference counting (kernels._borrow)
-    return _fast._kernel_body(_self.rhs, _self.sig, _self.hw, _self.hphi, _self.hgam, _self.hsel, _self.hq, _b(P),
-                              _b(HP), S, *args)
-'''
+
+def _body():
+    """``(parameters, body lines, the fast module's names it reads)`` of :func:`nqcs.kernels.fast._kernel_body`."""
+    if not _BODY:
+        import ast
+
+        from . import fast
+
+        src = inspect.getsource(fast._kernel_body)
+        fn = ast.parse(src).body[0]
+        params = [a.arg for a in fn.args.args]
+        assert tuple(params[:7]) == _HOOKS, params[:7]
+        body = "\n".join(src.splitlines()[fn.body[1].lineno - 1:])          # after the docstring
+        assert body.count("_WITH_RK45") == 1
+        codes, names = [fast._kernel_body.__code__], set()
+        while codes:                                                       # and its nested code, if any
+            c = codes.pop()
+            names.update(c.co_names)
+            codes += [k for k in c.co_consts if inspect.iscode(k)]
+        names = sorted(n for n in names & set(vars(fast)) if n != "_WITH_RK45" and not n.startswith("__"))
+        assert not set(names) & set(_HOOKS + ("kernel", "kernel_rk45", "_self", "_b", "_C")), names
+        _BODY.append((params, body, names))
+    return _BODY[0]
+
+
+def _kernel_text(indirect: bool) -> str:
+    """The module's two kernels, ``kernel`` (RK4 only) and ``kernel_rk45``, each the text of
+    :func:`nqcs.kernels.fast._kernel_body` (one function for numba: no wrapper around a compiled body).
+
+    ``indirect``: the seven functions arrive as first-class function arguments (the shared kernel);
+    else they are the module's attributes, read as ``_self.rhs`` (a module attribute that is a dispatcher is
+    lowered without a pointer: the kernel stays cacheable).
+    """
+    params, body, names = _body()
+    out = [f"from nqcs.kernels.fast import {', '.join(names)}  # noqa: F401 - the names the kernel body reads"]
+    for name, rk45 in (("kernel", False), ("kernel_rk45", True)):
+        pre = [] if indirect else [f"    {h} = _self.{h}" for h in _HOOKS]
+        # the packed parameters outlive the call: used borrowed, without reference counting (kernels._borrow)
+        pre += ["    P = _b(P)", "    HP = _b(HP)"]
+        args = params if indirect else params[7:]
+        out.append(f"\n\n@njit(cache=_C, nogil=True)\ndef {name}({', '.join(args)}):\n" + "\n".join(pre) + "\n"
+                   + body.replace("_WITH_RK45", str(rk45)))
+    return "\n".join(out) + "\n"
 
 
 class _Refs:
@@ -590,7 +645,7 @@ def build_kernel(flow, pieces=(), inplace=()):
     body, done = [], []
     indirect = flow[0] == "indirect"
     inner = flow[1] if indirect else flow
-    rhs, sig = ("_frhs", "_fsig") if indirect else ("rhs", "sig")
+    rhs, sig = "_frhs", "_fsig"           # the flow; the kernel calls it through rhs/sig (below)
     if inner[0] == "linear":
         body += [f"{rhs} = _nbf.linear_rhs", f"{sig} = _nbf.linear_signals"]
     elif inner[0] == "fused":
@@ -614,6 +669,8 @@ def build_kernel(flow, pieces=(), inplace=()):
     if indirect:
         in_place = inner[0] == "user" and all(into or k in done for k, into in enumerate(inner[3]))
         body.append(_FLOW_INDIRECT.format(q=flow[2], nrt=", _nrt=False" if in_place else ""))
+    else:
+        body.append(_FLOW_DIRECT)
     for k, p in enumerate(pieces):
         refs.add(f"u{k}", p.fn, p.fn if hasattr(p.fn, "py_func") else None)
     if indirect:
@@ -621,7 +678,7 @@ def build_kernel(flow, pieces=(), inplace=()):
         body += _hooks(pieces, indirect=True)
     else:
         body += _hooks(pieces)
-        body.append(_KERNEL)
+        body.append(_kernel_text(indirect=False))
     cached = not refs.inject
     head = [_HEADER] + [f"import {m} as {a}" for m, a in refs.imports.items()]
     text = "\n".join(head + ["", f"_C = {cached}", "_self = sys.modules[__name__]"] + refs.lines + body)
@@ -656,20 +713,10 @@ def build_kernel(flow, pieces=(), inplace=()):
     return _PP[pkey][0], note
 
 
-_INDIRECT = '''
-
-@njit(cache=True, nogil=True)
-def kernel(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x, zhat, mu, opts, tab, sched, R, E,
-           underflow, info):
-    # the flow and the hooks arrive as function pointers (nqcs.kernels.indirect): compiled once for all models
-    return _fast._kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, _b(P), _b(HP), S, n_p, n_r, mask, x, zhat, mu,
-                              opts, tab, sched, R, E, underflow, info)
-'''
-
 
 def indirect_module():
     """The module of the kernel shared by every model of user functions (:mod:`nqcs.kernels.indirect`):
     generated, keyed by nqcs's kernel sources like the others, and compiled once per machine."""
-    text = "\n".join([_HEADER, "", "_C = True", "_self = sys.modules[__name__]", _INDIRECT])
+    text = "\n".join([_HEADER, "", "_C = True", "_self = sys.modules[__name__]", _kernel_text(indirect=True)])
     key = hashlib.sha256((_source_hash([]) + text).encode()).hexdigest()[:24]
     return _load(text, key, notice="nqcs's kernel for models of user functions, once on this machine (about 15 s")

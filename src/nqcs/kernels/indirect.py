@@ -53,25 +53,28 @@ class IndirectKernel:
     ``kernel_compiled_now`` and ``compile_s`` of a result count them.
     """
 
-    def __init__(self, fns):
+    def __init__(self, fns, entry="kernel"):
         self.fns = tuple(fns)
         self.rhs, self.sig = self.fns[0], self.fns[1]
+        self.entry = entry           # the shared module's "kernel" (RK4) or "kernel_rk45"
         self._kern = None
         self._entries = {}           # the argument types' fingerprint -> the compiled entry point
 
     @classmethod
-    def of(cls, mod):
-        """The one object for a generated module (its entry points found once per process)."""
-        got = mod.__dict__.get("_nqcs_indirect")
+    def of(cls, mod, entry="kernel"):
+        """The one object for a generated module and an entry of the shared kernel (its entry points found
+        once per process)."""
+        memo = mod.__dict__.setdefault("_nqcs_indirect", {})
+        got = memo.get(entry)
         if got is None:
-            got = mod._nqcs_indirect = cls((mod.rhs, mod.sig, mod.hw, mod.hphi, mod.hgam, mod.hsel, mod.hq))
+            got = memo[entry] = cls((mod.rhs, mod.sig, mod.hw, mod.hphi, mod.hgam, mod.hsel, mod.hq), entry)
         return got
 
     def _dispatchers(self):
         if self._kern is None:
             from .generated import indirect_module
 
-            self._kern = indirect_module().kernel
+            self._kern = getattr(indirect_module(), self.entry)
         return self.fns + (self._kern,)
 
     def compile_count(self) -> int:
