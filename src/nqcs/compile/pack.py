@@ -331,9 +331,15 @@ def prepare(model):
     gidx, g_off, nd_lo, nd_hi, nd_off = [], [0], [], [], [0]
     q_kind, q_n, q_m, mu0, z_om, z_min, z_out = [], [], [], [], [], [], []
     proto, trig, t_g, t_r, t_l, t_w, w_code, phi_code = [], [], [], [], [], [], [], []
-    w_bits = np.zeros((N, 6), dtype=np.bool_)
+    w_bits = np.zeros((N, 6), dtype=np.bool_)       # a built-in W's channels, by _W_BITS
     eta_p, eta_r, eta_off, pair_p, pair_r, pair_off, tau0 = [], [], [0], [], [], [0], []
+    w_q, wq_off = [], [0]
     pieces, n_nodes = [], []
+    n_y, n_u = model.n_y, model.n_u
+
+    def channel(g):          # the W channel of global signal g: z = (y_p, y_r, u_f, u_c)
+        return "p" if g < n_y else ("r" if g < 2 * n_y else ("f" if g < 2 * n_y + n_u else "c"))
+
     for i, spec in enumerate(model.nets):
         net, lay = spec.network, spec.layout
         where = f"network '{net.name}'"
@@ -375,6 +381,13 @@ def prepare(model):
             pieces.append(piece("gamma", i, f"{where}: trigger {type(tr).__name__}", tr, layout=playout))
         gidx.extend(lay.global_index.tolist())
         g_off.append(len(gidx))
+        # a built-in W's selected errors (besides e_eta): their local indices, channel by channel in the order
+        # p, r, c, f, each in the network's order (the order of the kernel's sum)
+        if trig[-1] == 1 and w_code[-1] in (0, 1):
+            for c in ("p", "r", "c", "f"):
+                if w_bits[i, _W_BITS[c]]:
+                    w_q.extend(q for q, g in enumerate(lay.global_index.tolist()) if channel(g) == c)
+        wq_off.append(len(w_q))
         for sl, qz, zm, nd in zip(lay.node_slices, spec.quantizers, spec.zooms, net.nodes):
             from ..quantizers import Zoom
 
@@ -397,7 +410,8 @@ def prepare(model):
             z_om.append(zm.omega), z_min.append(zm.mu_min)
             z_out.append(math.nan if zm.zoom_out is None else zm.zoom_out)
         nd_off.append(len(nd_lo))
-        eta_p.extend(lay._eta_p.tolist()), eta_r.extend(lay._eta_r.tolist())
+        if trig[-1] == 1 and w_code[-1] in (0, 1) and w_bits[i, _W_BITS["eta"]]:
+            eta_p.extend(lay._eta_p.tolist()), eta_r.extend(lay._eta_r.tolist())
         eta_off.append(len(eta_p))
         pair_p.extend(lay.pair_p.tolist()), pair_r.extend(lay.pair_r.tolist())
         pair_off.append(len(pair_p))
@@ -508,10 +522,11 @@ def prepare(model):
         nd_off=np.array(nd_off, I), q_kind=np.array(q_kind, I), q_n=np.array(q_n, F), q_m=np.array(q_m, F),
         mu0=np.array(mu0, F), z_omega=np.array(z_om, F), z_min=np.array(z_min, F), z_out=np.array(z_out, F),
         proto=np.array(proto, I), trig=np.array(trig, I), t_gamma=np.array(t_g, F), t_rho=np.array(t_r, F),
-        t_lam=np.array(t_l, F), t_omega=np.array(t_w, F), w_code=np.array(w_code, I), w_bits=w_bits,
+        t_lam=np.array(t_l, F), t_omega=np.array(t_w, F), w_code=np.array(w_code, I),
+        w_mu=w_bits[:, _W_BITS["mu"]].astype(I),
         phi_code=np.array(phi_code, I), eta_p=np.array(eta_p, I), eta_r=np.array(eta_r, I),
         eta_off=np.array(eta_off, I), pair_p=np.array(pair_p, I), pair_r=np.array(pair_r, I),
-        pair_off=np.array(pair_off, I), tau0=np.array(tau0, F))
+        pair_off=np.array(pair_off, I), tau0=np.array(tau0, F), w_q=np.array(w_q, I), wq_off=np.array(wq_off, I))
     packed.update(kernel=kern, kernel_rk45=kern45, kernel_cache=cache_note, HP=HP, S=S, pieces=tuple(pc.where for pc in pieces),
                   kernel_shared=flow[0] == "indirect")
     return None, None, P, packed

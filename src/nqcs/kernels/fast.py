@@ -45,8 +45,8 @@ __all__ = ["rhs_with", "sig_with", "TABLES", "ROWS", "EVENTS"]
 #: The order of the packed per-network / per-node tables in the kernel's ``tab`` argument
 #: (:func:`nqcs.compile.pack.prepare` fills them by name; the driver passes them in this order).
 TABLES = ("gidx", "g_off", "nd_lo", "nd_hi", "nd_off", "q_kind", "q_n", "q_m", "z_omega", "z_min", "z_out", "proto",
-          "trig", "t_gamma", "t_rho", "t_lam", "t_omega", "w_code", "w_bits", "phi_code", "eta_p", "eta_r", "eta_off",
-          "pair_p", "pair_r", "pair_off", "tau0")
+          "trig", "t_gamma", "t_rho", "t_lam", "t_omega", "w_code", "w_mu", "phi_code", "eta_p", "eta_r", "eta_off",
+          "pair_p", "pair_r", "pair_off", "tau0", "w_q", "wq_off")
 #: The stored rows (``R``) and the event log (``E``), in the kernel's order.
 ROWS = ("t", "j", "x", "zhat", "e", "z", "mu", "tau", "kappa", "b", "m")
 EVENTS = ("t", "j", "network", "kind", "node", "transmitted", "gamma", "saturated")
@@ -440,7 +440,7 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     tab, sched, R, E = borrowed((tab, sched, R, E))
     mu, underflow, info, S = borrowed((mu, underflow, info, S))
     (gidx, g_off, nd_lo, nd_hi, nd_off, q_kind, q_n, q_m, z_omega, z_min, z_out, proto, trig, t_gamma, t_rho, t_lam,
-     t_omega, w_code, w_bits, phi_code, eta_p, eta_r, eta_off, pair_p, pair_r, pair_off, tau0) = tab
+     t_omega, w_code, w_mu, phi_code, eta_p, eta_r, eta_off, pair_p, pair_r, pair_off, tau0, w_q, wq_off) = tab
     times, arrivals, s_off = sched
     R_t, R_j, R_x, R_zh, R_e, R_z, R_mu, R_tau, R_kap, R_b, R_m = R
     E_t, E_j, E_net, E_kind, E_node, E_tx, E_gam, E_sat = E
@@ -655,8 +655,27 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                 gamma = math.inf
             elif trig[i] == 2:
                 gamma = hgam(i, z_loc, e_loc, mu_loc, m_loc, kap[i], HP)
-            elif w_code[i] == 2:
-                w = hw(i, e_loc, mu_loc, m_loc, kap[i], HP)
+            else:                                  # the paper's ETM, eq (25): gamma W^2 - rho lambda phi
+                if w_code[i] == 2:
+                    w = hw(i, e_loc, mu_loc, m_loc, kap[i], HP)
+                else:
+                    # the squared norm of the selected errors: e_eta = e_p - e_r (pack: only where selected),
+                    # then the other selected channels (pack: w_q)
+                    w2 = 0.0
+                    for q in range(eta_off[i], eta_off[i + 1]):
+                        ep = ei[eta_p[q]] if eta_p[q] >= 0 else 0.0
+                        er = ei[eta_r[q]] if eta_r[q] >= 0 else 0.0
+                        w2 += (ep - er) * (ep - er)
+                    for k in range(wq_off[i], wq_off[i + 1]):
+                        w2 += ei[w_q[k]] * ei[w_q[k]]
+                    mu2 = 0.0
+                    if w_mu[i]:
+                        for l in range(n1 - n0):
+                            mu2 += mu[n0 + l] * mu[n0 + l]
+                    if w_code[i] == 0:
+                        w = math.sqrt(w2 + mu2)                             # NormW
+                    else:
+                        w = t_omega[i] * math.sqrt(w2) + math.sqrt(mu2)     # WeightedW: omega |e_sel| + |mu|
                 if phi_code[i] == 1:
                     ph = hphi(i, z_loc, HP)
                 else:
@@ -667,40 +686,6 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                 gamma = t_gamma[i] * w * w - t_rho[i] * t_lam[i] * ph
                 if not (math.isfinite(w) and math.isfinite(ph)):
                     gamma = math.nan             # PaperETM.evaluate: a non-finite W or phi decides nothing
-            else:
-                w2 = 0.0                   # the squared norm of the selected errors
-                if w_bits[i, 0]:
-                    for q in range(eta_off[i], eta_off[i + 1]):
-                        ep = ei[eta_p[q]] if eta_p[q] >= 0 else 0.0
-                        er = ei[eta_r[q]] if eta_r[q] >= 0 else 0.0
-                        w2 += (ep - er) * (ep - er)
-                for c in range(1, 5):
-                    if w_bits[i, c]:
-                        for q in range(g1 - g0):
-                            g = gidx[g0 + q]
-                            ch = 0 if g < info[5] else (1 if g < 2 * info[5] else (3 if g < 2 * info[5] + info[6]
-                                                                                   else 2))
-                            # ch: 0 yp ("p"), 1 yr ("r"), 3 uf ("f"), 2 uc ("c")
-                            if ch + 1 == c:
-                                w2 += ei[q] * ei[q]
-                mu2 = 0.0
-                if w_bits[i, 5]:
-                    for l in range(n1 - n0):
-                        mu2 += mu[n0 + l] * mu[n0 + l]
-                if w_code[i] == 0:
-                    w = math.sqrt(w2 + mu2)                             # NormW
-                else:
-                    w = t_omega[i] * math.sqrt(w2) + math.sqrt(mu2)     # WeightedW: omega |e_sel| + |mu|
-                if phi_code[i] == 1:
-                    ph = hphi(i, z_loc, HP)
-                else:
-                    ph = 0.0
-                    for q in range(pair_off[i], pair_off[i + 1]):
-                        dv = zi[pair_p[q]] - zi[pair_r[q]]
-                        ph += dv * dv
-                gamma = t_gamma[i] * w * w - t_rho[i] * t_lam[i] * ph
-                if not (math.isfinite(w) and math.isfinite(ph)):
-                    gamma = math.nan
             if math.isnan(gamma):                  # the trigger cannot decide: an error, not "do not send"
                 status = _K_GAMMA
                 info[2] = i
