@@ -273,7 +273,8 @@ def test_no_allocation_per_right_hand_side(tmp_path):
         import test_inplace as T
         sysm = T.pendulum()
         kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0], max_step=1e-3)
-        nqcs.simulate(sysm, 0.5, engine="fast", store="events", **kw)
+        for tf in (0.5, 2.0):        # the same system again reuses its schedules: both horizons made first
+            nqcs.simulate(sysm, tf, engine="fast", store="events", **kw)
         counts = []
         for tf in (0.5, 2.0):
             a = rtsys.get_allocation_stats().alloc

@@ -314,6 +314,13 @@ class NetworkedSystem:
     feedforward: System | None = None
     name: str = "nqcs"
 
+    def __getstate__(self):
+        # what simulate() keeps of this system between calls (nqcs.simulate._reused) is not part of it: a copy
+        # or a pickle (a batch's workers, a study's store) carries the description only
+        state = dict(self.__dict__)
+        state.pop("_nqcs_reused", None)
+        return state
+
     def __post_init__(self):
         for role in ("plant", "controller", "reference"):      # python-control StateSpace objects are welcome
             obj = getattr(self, role)

@@ -207,14 +207,96 @@ def simulate(system: NetworkedSystem, t_final: float, *, xp0, xr0, xc0=None, zha
     t_final, max_step, max_norm = float(t_final), float(max_step), float(max_norm)
     rtol, atol = float(rtol), float(atol)
     store_every = _store_every(store)
-    model = compile_model(system)
-    raw, used, ss = _run(model, {}, t_final, xp0=xp0, xr0=xr0, xc0=xc0, zhat0=zhat0, seed=seed, method=method,
+    model, memo, kept = _reused(system)
+    raw, used, ss = _run(model, memo, t_final, xp0=xp0, xr0=xr0, xc0=xc0, zhat0=zhat0, seed=seed, method=method,
                          max_step=max_step, rtol=rtol, atol=atol, max_norm=max_norm, progress=progress,
                          engine=engine, store_every=store_every)
+    if kept is not None and kept is not memo:     # what this call prepared, for the next (one atomic update)
+        new = {k: v for k, v in memo.items() if k[0] == "engine" or (k[0] == "schedule" and k not in kept)}
+        if sum(k[0] == "schedule" for k in kept.copy()) + len(new) > 64:
+            new = {k: v for k, v in new.items() if k[0] == "engine"}     # many horizons: their schedules not kept
+        kept.update(new)
     return _build_result(model, raw, dict(
         t_final=t_final, method=method, max_step=max_step, rtol=rtol, atol=atol, max_norm=max_norm,
         seed_entropy=str(ss.entropy), seed_spawn_key=list(ss.spawn_key), engine=used, store=store,
         nqcs_version=_package_version()))
+
+
+def _reused(system):
+    """``(model, memo, kept)`` for ``system``: its compiled model and prepared engines as the last call left them
+    when nothing they were made from has changed since (:func:`_fingerprint`), else made anew.
+
+    A second ``simulate`` of the same system then skips the model's checks, the packing of its tables and the
+    kernel's lookup (about 0.4 ms a call, as much as a tenth of a run of the paper's case). Kept across calls:
+    the prepared engines and the schedules of constant timing (they draw no random numbers); not kept: the
+    memory checks and the schedules of recorded traces (their arrays can be edited in place).
+    """
+    fp = _fingerprint(system)
+    # kept on the system itself (the model refers to its system: a weak-keyed table would keep both alive),
+    # never copied or pickled with it (NetworkedSystem.__getstate__)
+    got = system.__dict__.get("_nqcs_reused") if fp is not None else None
+    if got is not None and got[0] == fp:
+        # a copy (atomic under the GIL), so that runs in several threads never share a dict
+        return got[1], {k: v for k, v in got[2].copy().items()
+                        if k[0] == "engine" or (k[0] == "schedule" and got[3][k[1]])}, got[2]
+    model = compile_model(system)
+    memo: dict = {}
+    if fp is not None:
+        from .timing import Constant
+
+        const = tuple(type(net.timing) is Constant for net in system.networks)
+        system.__dict__["_nqcs_reused"] = (fp, model, memo, const)
+        return model, memo, memo
+    return model, memo, None
+
+
+def _fingerprint(system):
+    """What the compiled model and the prepared engines of ``system`` are made of that can change in place:
+    the parameters (by value, floats by their bits), the matrices of linear maps, the code and the plain
+    globals of the Python functions (:func:`nqcs.kernels.generated._code_digest`). ``None`` (nothing kept)
+    where a parameter is not a number or a numeric array, or a network has a piece that is not one of nqcs's
+    frozen classes or a plain function (a user object whose fields may change)."""
+    import types
+
+    from .compile.model import params_key
+    from .kernels.generated import _code_digest
+    from .protocols import RoundRobin, TryOnceDiscard
+    from .quantizers import UniformQuantizer, Zoom
+    from .systems import LinearMap
+    from .triggers import NormW, PaperETM, TimeTriggered, TrackingErrorPhi, WeightedW
+
+    parts, fns = [], []
+    for s_ in (system.plant, system.reference, system.controller, system.feedforward):
+        key = params_key(s_.params)
+        if key is None:
+            return None
+        parts.append(key)
+        for f in (s_.dynamics, s_.output):
+            if isinstance(f, LinearMap):
+                parts.append((f.M.dtype.str, f.M.shape, f.M.tobytes(), f.N.dtype.str, f.N.shape, f.N.tobytes()))
+            elif f is not None:
+                fns.append(f)
+    for net in system.networks:
+        if type(net.protocol) not in (RoundRobin, TryOnceDiscard):
+            return None
+        tr = net.trigger
+        if type(tr) is PaperETM:
+            for pc in (tr.W, tr.phi):
+                if type(pc) in (NormW, WeightedW, TrackingErrorPhi):
+                    continue
+                if not isinstance(getattr(pc, "py_func", pc), types.FunctionType):
+                    return None
+                fns.append(pc)
+        elif type(tr) is not TimeTriggered:
+            return None
+        for nd in net.nodes:
+            if (nd.quantizer is not None and type(nd.quantizer) is not UniformQuantizer) or type(nd.zoom) is not Zoom:
+                return None
+    for f in fns:
+        if not isinstance(getattr(f, "py_func", f), types.FunctionType):
+            return None                   # a callable object: its fields may change
+    return tuple(parts), tuple(fns), tuple(getattr(getattr(f, "py_func", f), "__code__", None) for f in fns), \
+        _code_digest(fns)
 
 
 def simulate_prepared(system, model, memo, t_final, *, xp0, xr0, xc0=None, seed=None, max_step=1e-3,

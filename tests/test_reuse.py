@@ -1,0 +1,134 @@
+"""simulate() keeps a system's compiled model and prepared engines between calls (nqcs.simulate._reused).
+
+The second call of the same system skips the checks and the packing; what it runs must still be what the
+system is *now*: a parameter, a matrix or a module global edited in place between the calls gives the answer
+of a freshly built system, never the first call's.
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib
+
+import numpy as np
+import pytest
+
+import nqcs
+from helpers import assert_same, linear_loop
+
+sim_mod = importlib.import_module("nqcs.simulate")
+KW = dict(xp0=[1.0, -0.5], xr0=[0.0, 0.0])
+
+
+def _counting(monkeypatch):
+    calls = []
+    real = sim_mod.compile_model
+
+    def counted(system):
+        calls.append(system)
+        return real(system)
+
+    monkeypatch.setattr(sim_mod, "compile_model", counted)
+    return calls
+
+
+@pytest.mark.parametrize("engine", ["fast", "reference"])
+def test_a_second_call_of_the_same_system_reuses_its_model_and_gives_the_same_answer(monkeypatch, engine):
+    sysm = linear_loop(trigger=nqcs.PaperETM(gamma=0.5, rho=0.5, lambda_bar=0.5))
+    calls = _counting(monkeypatch)
+    first = nqcs.simulate(sysm, 0.5, engine=engine, **KW)
+    second = nqcs.simulate(sysm, 0.5, engine=engine, **KW)
+    assert len(calls) == 1
+    assert np.array_equal(first.x_p, second.x_p) and np.array_equal(first.events()["t"], second.events()["t"])
+    assert second.meta["engine_info"]["compile_s"] == 0.0 if engine == "fast" else True
+    nqcs.simulate(linear_loop(), 0.5, engine=engine, **KW)            # another system object: compiled anew
+    assert len(calls) == 2
+
+
+def test_a_parameter_edited_in_place_is_seen_by_the_next_call(monkeypatch):
+    sysm = linear_loop(amp=1.0)
+    first = nqcs.simulate(sysm, 0.5, engine="fast", **KW)
+    calls = _counting(monkeypatch)
+    sysm.feedforward.params["amp"] = 3.0
+    second = nqcs.simulate(sysm, 0.5, engine="fast", **KW)
+    assert len(calls) == 1                                            # made anew
+    assert not np.allclose(first.x_p[-1], second.x_p[-1])
+    assert np.array_equal(second.x_p, nqcs.simulate(linear_loop(amp=3.0), 0.5, engine="fast", **KW).x_p)
+    assert_same(second, nqcs.simulate(sysm, 0.5, engine="reference", **KW))
+    n = len(calls)                                                    # the reference run reused the model
+    sysm.feedforward.params["amp"] = -0.0                           # by its bits: -0.0 is not 0.0
+    nqcs.simulate(sysm, 0.5, engine="fast", **KW)
+    sysm.feedforward.params["amp"] = 0.0
+    nqcs.simulate(sysm, 0.5, engine="fast", **KW)
+    assert len(calls) == n + 2
+
+
+def test_a_matrix_edited_in_place_is_seen_by_the_next_call():
+    sysm = linear_loop()
+    first = nqcs.simulate(sysm, 0.5, engine="fast", **KW)
+    M = sysm.plant.dynamics.M
+    assert isinstance(sysm.plant.dynamics, nqcs.LinearMap)
+    M[1, 0] -= 1.0                                                    # a stiffer plant, edited in place
+    second = nqcs.simulate(sysm, 0.5, engine="fast", **KW)
+    assert not np.allclose(first.x_p[-1], second.x_p[-1])
+    assert_same(second, nqcs.simulate(sysm, 0.5, engine="reference", **KW))
+    fresh = linear_loop()
+    fresh.plant.dynamics.M[1, 0] -= 1.0
+    assert np.array_equal(second.x_p, nqcs.simulate(fresh, 0.5, engine="fast", **KW).x_p)
+
+
+def test_a_module_global_changed_between_calls_is_compiled_anew(tmp_path, monkeypatch):
+    (tmp_path / "ureuse_glob.py").write_text(
+        "import math\nimport numpy as np\n\nDAMP = 0.1\n\n\n"
+        "def f(t, x, u, p):\n    return np.array([x[1], p['g'] * math.sin(x[0]) - DAMP * x[1] + u[0]])\n\n\n"
+        "def h(t, x, u, p):\n    return np.array([x[0], x[1]])\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    mod = importlib.import_module("ureuse_glob")
+    plant = nqcs.System(2, 1, 2, dynamics=mod.f, output=mod.h, params={"g": 9.81})
+    net = nqcs.Network("n", [nqcs.Node("p", ["yp[0]", "yr[0]"]), nqcs.Node("v", ["yp[1]", "yr[1]"])], T=0.01)
+    sysm = nqcs.NetworkedSystem(plant=plant, controller=nqcs.System.static_gain([[-20.0, -8.0, 20.0, 8.0]]),
+                                networks=[net])
+    kw = dict(xp0=[0.5, 0.0], xr0=[0.0, 0.0])
+    first = nqcs.simulate(sysm, 1.0, engine="fast", **kw)
+    mod.DAMP = 0.9                                   # numba froze 0.1 into the first kernel
+    second = nqcs.simulate(sysm, 1.0, engine="fast", **kw)
+    assert not np.allclose(first.x_p[-1], second.x_p[-1])
+    assert_same(second, nqcs.simulate(sysm, 1.0, engine="reference", **kw))
+
+
+@dataclasses.dataclass
+class MutableGain:
+    """A user object with a field that may change between calls: never fingerprinted, always prepared anew."""
+
+    k: float = 1.0
+
+    def __call__(self, e, mu, m, kappa, b, layout):
+        return self.k * float(np.sqrt(np.sum(e ** 2)))
+
+
+def test_a_system_with_a_user_object_is_prepared_at_every_call(monkeypatch):
+    w = MutableGain()
+    sysm = linear_loop(trigger=nqcs.PaperETM(gamma=0.5, rho=0.5, lambda_bar=0.5, W=w))
+    assert sim_mod._fingerprint(sysm) is None
+    calls = _counting(monkeypatch)
+    first = nqcs.simulate(sysm, 0.5, engine="reference", **KW)
+    w.k = 50.0
+    second = nqcs.simulate(sysm, 0.5, engine="reference", **KW)
+    assert len(calls) == 2
+    assert int(first.transmissions.sum()) != int(second.transmissions.sum())
+
+
+def test_the_kept_model_goes_with_its_system_and_never_into_a_copy_or_a_pickle():
+    import copy
+    import gc
+    import pickle
+    import weakref
+
+    sysm = linear_loop()
+    nqcs.simulate(sysm, 0.1, engine="fast", **KW)
+    assert "_nqcs_reused" in vars(sysm)
+    assert "_nqcs_reused" not in vars(pickle.loads(pickle.dumps(sysm)))
+    assert "_nqcs_reused" not in vars(copy.copy(sysm)) and "_nqcs_reused" not in vars(copy.deepcopy(sysm))
+    alive = weakref.ref(sysm)
+    del sysm
+    gc.collect()
+    assert alive() is None                                            # no table keeps the system alive
