@@ -256,15 +256,20 @@ def _fingerprint(system):
     globals of the Python functions (:func:`nqcs.kernels.generated._code_digest`). ``None`` (nothing kept)
     where a parameter is not a number or a numeric array, or a network has a piece that is not one of nqcs's
     frozen classes or a plain function (a user object whose fields may change)."""
-    import types
+    if not _FP:
+        import types
 
-    from .compile.model import params_key
-    from .kernels.generated import _code_digest
-    from .protocols import RoundRobin, TryOnceDiscard
-    from .quantizers import UniformQuantizer, Zoom
-    from .systems import LinearMap
-    from .triggers import NormW, PaperETM, TimeTriggered, TrackingErrorPhi, WeightedW
+        from .compile.model import params_key
+        from .kernels.generated import _code_digest
+        from .protocols import RoundRobin, TryOnceDiscard
+        from .quantizers import UniformQuantizer, Zoom
+        from .systems import LinearMap
+        from .triggers import NormW, PaperETM, TimeTriggered, TrackingErrorPhi, WeightedW
 
+        _FP.extend([params_key, _code_digest, (RoundRobin, TryOnceDiscard), UniformQuantizer, Zoom, LinearMap,
+                    (NormW, WeightedW, TrackingErrorPhi), PaperETM, TimeTriggered, types.FunctionType])
+    (params_key, _code_digest, protocols, UniformQuantizer, Zoom, LinearMap, pieces, PaperETM, TimeTriggered,
+     FunctionType) = _FP
     parts, fns = [], []
     for s_ in (system.plant, system.reference, system.controller, system.feedforward):
         key = params_key(s_.params)
@@ -277,14 +282,14 @@ def _fingerprint(system):
             elif f is not None:
                 fns.append(f)
     for net in system.networks:
-        if type(net.protocol) not in (RoundRobin, TryOnceDiscard):
+        if type(net.protocol) not in protocols:
             return None
         tr = net.trigger
         if type(tr) is PaperETM:
             for pc in (tr.W, tr.phi):
-                if type(pc) in (NormW, WeightedW, TrackingErrorPhi):
+                if type(pc) in pieces:
                     continue
-                if not isinstance(getattr(pc, "py_func", pc), types.FunctionType):
+                if not isinstance(getattr(pc, "py_func", pc), FunctionType):
                     return None
                 fns.append(pc)
         elif type(tr) is not TimeTriggered:
@@ -292,11 +297,18 @@ def _fingerprint(system):
         for nd in net.nodes:
             if (nd.quantizer is not None and type(nd.quantizer) is not UniformQuantizer) or type(nd.zoom) is not Zoom:
                 return None
+    codes, users = [], []
     for f in fns:
-        if not isinstance(getattr(f, "py_func", f), types.FunctionType):
+        py = getattr(f, "py_func", f)
+        if not isinstance(py, FunctionType):
             return None                   # a callable object: its fields may change
-    return tuple(parts), tuple(fns), tuple(getattr(getattr(f, "py_func", f), "__code__", None) for f in fns), \
-        _code_digest(fns)
+        codes.append(py.__code__)
+        if not (py.__module__ or "").startswith("nqcs."):
+            users.append(f)
+    return tuple(parts), tuple(fns), tuple(codes), _code_digest(users) if users else ""
+
+
+_FP: list = []          # the classes and helpers _fingerprint uses, imported at its first call
 
 
 def simulate_prepared(system, model, memo, t_final, *, xp0, xr0, xc0=None, seed=None, max_step=1e-3,

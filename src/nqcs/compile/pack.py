@@ -473,15 +473,16 @@ def prepare(model):
 
     sizes = [tr[2:] for tr in trials] if trials else []
     try:
-        mod, cache_note = build_kernel(flow, pieces, sizes)
+        mod, cache_note = build_kernel(flow, pieces, sizes, model.n_x)
     except Exception:  # noqa: BLE001 - the in-place forms could not even be defined: the returning forms
         if not sizes:
             raise
         sizes = []
-        mod, cache_note = build_kernel(flow, pieces, sizes)
+        mod, cache_note = build_kernel(flow, pieces, sizes, model.n_x)
     bad = check_inplace(mod, trials) if trials else ()
     if bad:                                  # a rewritten function that disagrees with its returning form
-        mod, cache_note = build_kernel(flow, pieces, [None if k in bad else sz for k, sz in enumerate(sizes)])
+        mod, cache_note = build_kernel(flow, pieces, [None if k in bad else sz for k, sz in enumerate(sizes)],
+                                       model.n_x)
     from ..kernels.indirect import _fingerprint
 
     tried = (mod.__name__, _fingerprint((HP, S)), tuple(n_nodes)) if pieces else None

@@ -275,11 +275,11 @@ def keep_alive(a):
 
 
 @njit(inline="always")
-def rk4(rhs, sig, P, mask, t0, t1, x, zhat, max_step, max_norm, k1, k2, k3, k4, xt, z, cin):
-    """RK4 in equal steps of at most ``max_step`` from ``t0`` to ``t1``; returns ``(t reached, ok)``."""
+def rk4(rhs, sig, P, mask, t0, t1, x, zhat, max_step, max_norm, k1, k2, k3, k4, xt, z, cin, nx):
+    """RK4 in equal steps of at most ``max_step`` from ``t0`` to ``t1``; returns ``(t reached, ok)``.
+    ``nx``: the state's length (a compile-time constant where the kernel knows it)."""
     n = max(1, math.ceil((t1 - t0) / max_step - 1e-9))
     dt = (t1 - t0) / n
-    nx = x.size
     # _bad's test, in the update loop: |v| <= lim fails exactly for a non-finite v or |v| > max_norm
     lim = max_norm if max_norm < math.inf else _HUGE
     ok = True
@@ -418,6 +418,7 @@ def rk45(rhs, P, mask, t0, t1, x, zhat, hbox, rtol, atol, max_step, max_norm, K,
 #: (``kernel``, RK4 only): numba prunes the untaken branch before typing, so a kernel for RK4 never compiles
 #: the Dormand-Prince flow (about 1.5 s of a cold compile).
 _WITH_RK45 = True
+_STATIC_NX = 0
 
 
 # The hybrid loop as *source*: never compiled here. Every kernel module (nqcs.kernels.generated) contains
@@ -445,7 +446,9 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     R_t, R_j, R_x, R_zh, R_e, R_z, R_mu, R_tau, R_kap, R_b, R_m = R
     E_t, E_j, E_net, E_kind, E_node, E_tx, E_gam, E_sat = E
     N = g_off.size - 1
-    nx = x.size
+    # the state's length: _STATIC_NX where the kernel's flow fixes it (a registered fused flow; replaced by its
+    # value in the generated text, so that RK4's loops have a constant length), else the array's
+    nx = x.size if _STATIC_NX == 0 else _STATIC_NX
     nz = zhat.size
     # the work arrays of the flows: RK4 stages k1-k4 and xt, the Dormand-Prince stages K and xn (method 1), the
     # signal vector z and cin, the controller input (y^_p, y^_r) and then the generic flow's scratch. They live
@@ -554,7 +557,8 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
         t_stop = min(te, t_final)
         if t_stop > t:
             if method == 0:
-                tt, ok = rk4(rhs, sig, P, mask, t, t_stop, x, zhat, max_step, max_norm, k1, k2, k3, k4, xt, z, cin)
+                tt, ok = rk4(rhs, sig, P, mask, t, t_stop, x, zhat, max_step, max_norm, k1, k2, k3, k4, xt, z, cin,
+                             nx)
             elif not _WITH_RK45:               # never taken: the driver runs method 1 with kernel_rk45
                 tt, ok = t, False
             else:
