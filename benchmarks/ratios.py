@@ -47,13 +47,31 @@ def main(argv=None):
         got = nqcs.simulate(m, 23.0, engine="fast", store="events", **o).transmissions.tolist()
         if name != "rk45_s" and got != list(expected):
             raise SystemExit(f"{name}: transmissions {got}, the hand-written loop {list(expected)}")
+    from nqcs.kernels import driver
+
+    call_kernel, kernel_s = driver._call_kernel, []
+
+    def timed_kernel(*a):                        # the kernel alone, as simulate calls it
+        t0 = time.perf_counter()
+        out = call_kernel(*a)
+        kernel_s.append(time.perf_counter() - t0)
+        return out
+
     for r in range(args.rounds):
         hand = best(lambda: bl.numba_loop(23.0), args.reps)
-        t = {k: best(lambda m=m, o=o: nqcs.simulate(m, 23.0, engine="fast", store="events", **o), args.reps)
-             for k, (m, o) in cases.items()}
+        t = {}
+        for k, (m, o) in cases.items():
+            kernel_s.clear()
+            driver._call_kernel = timed_kernel
+            try:
+                t[k] = best(lambda m=m, o=o: nqcs.simulate(m, 23.0, engine="fast", store="events", **o), args.reps)
+            finally:
+                driver._call_kernel = call_kernel
+            if k == "fast_s":
+                fast_kernel = min(kernel_s)
         print(f"round {r + 1}: handwritten_numba_s {hand * 1e3:.2f} ms; "
-              f"fast/hand {t['fast_s'] / hand:.2f} (goal <= 1.3); "
-              f"user_w/fast {t['user_w_s'] / t['fast_s']:.2f} (goal <= 1.2), loops {t['user_w_loops_s'] / t['fast_s']:.2f}; "
+              f"fast/hand {t['fast_s'] / hand:.3f} (goal <= 1.3; the kernel alone {fast_kernel / hand:.3f}); "
+              f"user_w/fast {t['user_w_s'] / t['fast_s']:.3f} (goal <= 1.2), loops {t['user_w_loops_s'] / t['fast_s']:.2f}; "
               f"generic/hand {t['generic_user_s'] / hand:.2f} (goal <= 2); "
               f"rk45 {t['rk45_s'] * 1e3:.2f} ms vs fast {t['fast_s'] * 1e3:.2f} ms", flush=True)
 

@@ -145,12 +145,13 @@ class SimulationResult:
     @property
     def samples(self) -> np.ndarray:
         """Sampling instants per network, shape ``(N,)``."""
-        return np.array([int(self._mask(i, 0).sum()) for i in range(len(self.network_names))])
+        return np.bincount(self.event_network[self.event_kind == 0], minlength=len(self.network_names)).astype(int)
 
     @property
     def transmissions(self) -> np.ndarray:
         """Successful transmissions (``Gamma >= 0``) per network, shape ``(N,)``."""
-        return np.array([int((self._mask(i, 0) & self.event_transmitted).sum()) for i in range(len(self.network_names))])
+        sel = (self.event_kind == 0) & self.event_transmitted
+        return np.bincount(self.event_network[sel], minlength=len(self.network_names)).astype(int)
 
     def node_transmissions(self, network) -> np.ndarray:
         """Transmissions of each node of ``network`` (name or index)."""

@@ -564,7 +564,11 @@ def _hooks(pieces, indirect=False):
             else:
                 out.append(f"{name} = {_NO_HOOKS[name]}")
             return False
-        out.extend(["", "", "@njit(cache=_C)", f"def {name}({args}):"])
+        # inlined into the kernel where it is called (one site each): as a call, the piece's layout and fields
+        # (HP, a tuple of arrays passed field by field) made a user W on the arms about 0.17x of the hand-written
+        # loop dearer (benchmarks/ratios.py, user_w_s); the shared kernel calls its hooks through pointers
+        out.extend(["", "", "@njit(cache=_C)" if indirect else '@njit(cache=_C, inline="always")',
+                    f"def {name}({args}):"])
         return True
 
     def me(k, p):
