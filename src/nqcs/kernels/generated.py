@@ -227,7 +227,7 @@ def _load(text: str, key: str, notice=True):
         from ..errors import CompileNotice
 
         if notice:
-            what = notice if isinstance(notice, str) else "a kernel for these functions, once on this machine (about 10-30 s"
+            what = notice if isinstance(notice, str) else "a kernel for these functions, once on this machine (about 10-20 s"
             warnings.warn(CompileNotice(f"nqcs: compiling {what}; later processes load it from {folder})"),
                           stacklevel=user_stacklevel())
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".py")
@@ -726,4 +726,4 @@ def indirect_module():
     generated, keyed by nqcs's kernel sources like the others, and compiled once per machine."""
     text = "\n".join([_HEADER, "", "_C = True", "_self = sys.modules[__name__]", _kernel_text(indirect=True)])
     key = hashlib.sha256((_source_hash([]) + text).encode()).hexdigest()[:24]
-    return _load(text, key, notice="nqcs's kernel for models of user functions, once on this machine (about 15 s")
+    return _load(text, key, notice="nqcs's kernel for models of user functions, once on this machine (about 10 s")
