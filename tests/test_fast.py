@@ -311,9 +311,13 @@ def test_a_kernel_for_user_functions_is_compiled_once_per_machine(tmp_path):
             "net = nqcs.Network('n', [nqcs.Node('p', ['yp[0]', 'yr[0]']), nqcs.Node('v', ['yp[1]', 'yr[1]'])], T=0.01)\n"
             "s = nqcs.NetworkedSystem(plant=plant, controller=ctrl, networks=[net])\n"
             "r = nqcs.simulate(s, 0.5, xp0=[0.5, 0.0], xr0=[0.0, 0.0], engine='fast')\n"
-            "assert r.meta['engine'] == 'fast'\nprint('INFO', r.meta['engine_info'])\n")
+            "assert r.meta['engine'] == 'fast'\nprint('INFO', r.meta['engine_info'])\n"
+            "from nqcs.kernels.generated import indirect_module\nk = indirect_module().kernel\n"
+            "print('SHARED', sum(k.stats.cache_misses.values()), sum(k.stats.cache_hits.values()))\n")
     first, second = _two_processes(code, tmp_path)
     assert "'kernel_compiled_now': True" in first and "cached:" in first
+    if (os.cpu_count() or 1) >= 2:        # the shared kernel compiled in a helper process, loaded here from disk
+        assert "SHARED 0 1" in first
     assert "'kernel_compiled_now': False" in second
     assert not [ln for ln in second.splitlines() if "data saved" in ln]     # the second process compiled nothing
     assert list((tmp_path / "nqcs" / "kernels").glob("nqcs_kernel_*.py"))

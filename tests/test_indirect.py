@@ -361,3 +361,46 @@ def test_a_model_compiled_for_this_process_only_is_announced_at_the_callers_line
         r = nqcs.simulate(s, 0.2, xp0=[0.5, 0.0], xr0=[0.0, 0.0], engine="fast")
     assert any(w.filename == __file__ for w in rec)             # the user's line, not nqcs's
     assert r.meta["engine_info"]["kernel_shared"] and "per process" in r.meta["engine_info"]["kernel_cache"]
+
+
+def test_the_types_the_helper_compiles_for_are_those_of_a_real_call(monkeypatch):
+    # kernels.indirect.prewarm compiles the shared kernel ahead of the run, for types made from placeholders
+    # (driver.kernel_argtypes): they must be exactly a run's, or the helper compiles a kernel nobody calls
+    import numba
+
+    from nqcs.kernels import driver
+    from nqcs.kernels.indirect import _TYPES
+
+    sysm = _pend_of(_pend_mod_here())
+    model = compile_model(sysm)
+    _, _, P, pk = pack.prepare(model)
+    seen = []
+    real = driver.kernel_of
+
+    def recording(pk_, method):
+        k = real(pk_, method)
+
+        def call(*args):
+            seen.append(_TYPES + tuple(numba.typeof(a) for a in args))
+            return k(*args)
+        return call
+
+    monkeypatch.setattr(driver, "kernel_of", recording)
+    r = nqcs.simulate(sysm, 0.2, engine="fast", xp0=[0.5, 0.0], xr0=[0.0, 0.0])
+    assert r.meta["engine_info"]["kernel_shared"] and seen
+    assert driver.kernel_argtypes(model, pk, P, pk["HP"], pk["S"]) == seen[-1]
+
+
+def _pend_mod_here():
+    import types as _types
+
+    mod = _types.SimpleNamespace(f=_pend_f, h=_pend_h)
+    return mod
+
+
+def _pend_f(t, x, u, p):
+    return np.array([x[1], p["g"] * math.sin(x[0]) - 0.1 * x[1] + u[0]])
+
+
+def _pend_h(t, x, u, p):
+    return np.array([x[0], x[1]])

@@ -416,6 +416,19 @@ def prepare(model):
         pair_p.extend(lay.pair_p.tolist()), pair_r.extend(lay.pair_r.tolist())
         pair_off.append(len(pair_p))
         tau0.append(net.tau0)
+    # the tables, per network and per node (kernels.fast.TABLES)
+    I = np.int64  # noqa: E741
+    F = np.float64
+    packed = dict(
+        gidx=np.array(gidx, I), g_off=np.array(g_off, I), nd_lo=np.array(nd_lo, I), nd_hi=np.array(nd_hi, I),
+        nd_off=np.array(nd_off, I), q_kind=np.array(q_kind, I), q_n=np.array(q_n, F), q_m=np.array(q_m, F),
+        mu0=np.array(mu0, F), z_omega=np.array(z_om, F), z_min=np.array(z_min, F), z_out=np.array(z_out, F),
+        proto=np.array(proto, I), trig=np.array(trig, I), t_gamma=np.array(t_g, F), t_rho=np.array(t_r, F),
+        t_lam=np.array(t_l, F), t_omega=np.array(t_w, F), w_code=np.array(w_code, I),
+        w_mu=w_bits[:, _W_BITS["mu"]].astype(I),
+        phi_code=np.array(phi_code, I), eta_p=np.array(eta_p, I), eta_r=np.array(eta_r, I),
+        eta_off=np.array(eta_off, I), pair_p=np.array(pair_p, I), pair_r=np.array(pair_r, I),
+        pair_off=np.array(pair_off, I), tau0=np.array(tau0, F), w_q=np.array(w_q, I), wq_off=np.array(wq_off, I))
     p, r, c, ff = sysm.plant, sysm.reference, sysm.controller, sysm.feedforward
     fused = flow_for(model)                  # a registered fused flow map (e.g. the robot arms), by match
     trials = None
@@ -469,6 +482,13 @@ def prepare(model):
     for pc in pieces:
         if pc.role == "select" and pc.state0 is not None:
             S[pc.index, :pc.n_state] = pc.state0
+    if flow[0] == "indirect":
+        # the shared kernel, when this machine has not compiled it yet, compiles in a helper process while this
+        # one compiles the model's own functions (kernels.indirect.prewarm)
+        from ..kernels.driver import kernel_argtypes
+        from ..kernels.indirect import prewarm
+
+        prewarm(kernel_argtypes(model, packed, P, HP, S))
     from ..kernels.generated import build_kernel
 
     sizes = [tr[2:] for tr in trials] if trials else []
@@ -516,18 +536,6 @@ def prepare(model):
         kern, kern45 = IndirectKernel.of(mod, "kernel"), IndirectKernel.of(mod, "kernel_rk45")
     else:
         kern, kern45 = mod.kernel, mod.kernel_rk45
-    I = np.int64  # noqa: E741
-    F = np.float64
-    packed = dict(
-        gidx=np.array(gidx, I), g_off=np.array(g_off, I), nd_lo=np.array(nd_lo, I), nd_hi=np.array(nd_hi, I),
-        nd_off=np.array(nd_off, I), q_kind=np.array(q_kind, I), q_n=np.array(q_n, F), q_m=np.array(q_m, F),
-        mu0=np.array(mu0, F), z_omega=np.array(z_om, F), z_min=np.array(z_min, F), z_out=np.array(z_out, F),
-        proto=np.array(proto, I), trig=np.array(trig, I), t_gamma=np.array(t_g, F), t_rho=np.array(t_r, F),
-        t_lam=np.array(t_l, F), t_omega=np.array(t_w, F), w_code=np.array(w_code, I),
-        w_mu=w_bits[:, _W_BITS["mu"]].astype(I),
-        phi_code=np.array(phi_code, I), eta_p=np.array(eta_p, I), eta_r=np.array(eta_r, I),
-        eta_off=np.array(eta_off, I), pair_p=np.array(pair_p, I), pair_r=np.array(pair_r, I),
-        pair_off=np.array(pair_off, I), tau0=np.array(tau0, F), w_q=np.array(w_q, I), wq_off=np.array(wq_off, I))
-    packed.update(kernel=kern, kernel_rk45=kern45, kernel_cache=cache_note, HP=HP, S=S, pieces=tuple(pc.where for pc in pieces),
-                  kernel_shared=flow[0] == "indirect")
+    packed.update(kernel=kern, kernel_rk45=kern45, kernel_cache=cache_note, HP=HP, S=S,
+                  pieces=tuple(pc.where for pc in pieces), kernel_shared=flow[0] == "indirect")
     return None, None, P, packed

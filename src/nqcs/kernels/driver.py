@@ -32,16 +32,7 @@ def run(model, t_final, x0, zhat0, schedules, *, method="rk4", max_step=1e-3, rt
     n_ev_max = 2 * int(s_off[-1])
     full = 2 * n_ev_max + 3
     cap = full if store_every == 1 else (2 if store_every == 0 else full // store_every + 3)
-    nx, nz, nmu = model.n_x, model.n_z, model.n_mu
-    R = dict(t=np.empty(cap), j=np.empty(cap, np.int64), x=np.empty((cap, nx)), zhat=np.empty((cap, nz)),
-             e=np.empty((cap, nz)), z=np.empty((cap, nz)), mu=np.empty((cap, nmu)), tau=np.empty((cap, N)),
-             kappa=np.empty((cap, N), np.int64), b=np.empty((cap, N), np.int64), m=np.empty((cap, nz)))
-    E = dict(t=np.empty(n_ev_max), j=np.empty(n_ev_max, np.int64), network=np.empty(n_ev_max, np.int64),
-             kind=np.empty(n_ev_max, np.int64), node=np.empty(n_ev_max, np.int64),
-             transmitted=np.empty(n_ev_max, np.bool_), gamma=np.empty(n_ev_max), saturated=np.empty(n_ev_max, np.bool_))
-    underflow = np.full(N, np.nan)
-    info = np.zeros(10)        # info[7]: set to 1 by the caller to cancel; info[8]: time reached; info[9]: a bad node
-    info[4], info[5], info[6] = 2 * model.n_y + 3 * model.n_u, model.n_y, model.n_u
+    R, E, underflow, info = _buffers(model, cap, n_ev_max)
     x = np.array(x0, dtype=float)
     zhat = np.array(zhat0, dtype=float)
     mu = pk["mu0"].copy()
@@ -80,6 +71,46 @@ def run(model, t_final, x0, zhat0, schedules, *, method="rk4", max_step=1e-3, rt
     events = {k: v[:n_ev] for k, v in E.items()}
     return {"arrays": rows, "event_arrays": events, "status": int(status), "x_final": x,
             "t_end": float(info[0]), "j_end": int(info[1]), "max_eta": float(info[3]), "mu_underflow": [None if math.isnan(u) else float(u) for u in underflow]}
+
+
+def _buffers(model, cap, n_ev_max):
+    """The stored rows (``cap`` of them), the event log, the underflow times and ``info`` of a run."""
+    N, nx, nz, nmu = len(model.nets), model.n_x, model.n_z, model.n_mu
+    R = dict(t=np.empty(cap), j=np.empty(cap, np.int64), x=np.empty((cap, nx)), zhat=np.empty((cap, nz)),
+             e=np.empty((cap, nz)), z=np.empty((cap, nz)), mu=np.empty((cap, nmu)), tau=np.empty((cap, N)),
+             kappa=np.empty((cap, N), np.int64), b=np.empty((cap, N), np.int64), m=np.empty((cap, nz)))
+    E = dict(t=np.empty(n_ev_max), j=np.empty(n_ev_max, np.int64), network=np.empty(n_ev_max, np.int64),
+             kind=np.empty(n_ev_max, np.int64), node=np.empty(n_ev_max, np.int64),
+             transmitted=np.empty(n_ev_max, np.bool_), gamma=np.empty(n_ev_max), saturated=np.empty(n_ev_max, np.bool_))
+    underflow = np.full(N, np.nan)
+    info = np.zeros(10)        # info[7]: set to 1 by the caller to cancel; info[8]: time reached; info[9]: a bad node
+    info[4], info[5], info[6] = 2 * model.n_y + 3 * model.n_u, model.n_y, model.n_u
+    return R, E, underflow, info
+
+
+def _kernel_args(pk, P, model, x, zhat, opts, mu, times, arrivals, s_off, R, E, underflow, info, HP=None):
+    """The kernel's arguments after the seven functions, as :func:`_call_kernel` passes them."""
+    return (P, pk["HP"] if HP is None else HP, pk["S"].copy(), model.n_p, model.n_r, model.mask, x, zhat, mu, opts,
+            tuple(pk[k] for k in TABLES), (times, arrivals, s_off), tuple(R[k] for k in ROWS),
+            tuple(E[k] for k in EVENTS), underflow, info)
+
+
+def kernel_argtypes(model, tables, P, HP, S):
+    """numba's types of the shared kernel's arguments for ``model`` (the seven function types first), from
+    placeholder buffers of the kinds a run passes: for compiling the kernel ahead of the run
+    (:func:`nqcs.kernels.indirect.prewarm`). ``tests/test_indirect.py`` checks them against a real call's."""
+    import numba
+
+    from .indirect import _TYPES
+
+    R, E, underflow, info = _buffers(model, 1, 1)
+    pk = dict(tables, HP=HP, S=S)
+    HP = (HP[0].copy(), HP[1])                      # as _call_kernel passes the shared kernel's (HB, HI)
+    z = np.zeros(1)
+    opts = (1.0, 1.0, 1.0, 1, 0, 1.0, 1.0)            # (t_final, max_step, max_norm, store_every, method, rtol, atol)
+    args = _kernel_args(pk, P, model, np.zeros(model.n_x), np.zeros(model.n_z), opts, pk["mu0"].copy(), z, z,
+                        np.zeros(2, np.int64), R, E, underflow, info, HP=HP)
+    return _TYPES + tuple(numba.typeof(a) for a in args)
 
 
 #: The kernel's integration methods.
@@ -164,7 +195,5 @@ def _call_kernel(pk, P, model, x, zhat, opts, mu, times, arrivals, s_off, R, E, 
         from ..compile.pack import _fresh
 
         HP = tuple((lay, _fresh(sv)) for lay, sv in HP)
-    return kernel_of(pk, opts[4])(
-        P, HP, pk["S"].copy(), model.n_p, model.n_r, model.mask, x, zhat, mu, opts,
-        tuple(pk[k] for k in TABLES), (times, arrivals, s_off), tuple(R[k] for k in ROWS), tuple(E[k] for k in EVENTS),
-        underflow, info)
+    return kernel_of(pk, opts[4])(*_kernel_args(pk, P, model, x, zhat, opts, mu, times, arrivals, s_off, R, E,
+                                                underflow, info, HP=HP))

@@ -96,6 +96,7 @@ class IndirectKernel:
                     f.compile(s_.args)
             argt = _TYPES + tuple(numba.typeof(a) for a in (P, HP, S) + args)
             if argt not in kern.overloads:
+                _await_helper(self.entry, argt)          # compiled by the helper process: loaded from disk
                 kern.compile(argt)
             entry = self._entries[key] = kern.overloads[argt].entry_point
         return entry(*self.fns, P, HP, S, *args)
@@ -156,3 +157,77 @@ def _memo_addresses(fns):
 
     ft._get_wrapper_address = remembered(ft._get_wrapper_address, "w")
     ft._get_jit_address = remembered(ft._get_jit_address, "j")
+
+
+# -- compiling the shared kernel in a helper process ---------------------------------------------------------
+_HELPERS: dict = {}         # (entry, argument types) -> the helper process compiling it (or None: done / failed)
+
+_HELPER_CODE = """
+import pickle, sys
+entry, argt = pickle.loads(sys.stdin.buffer.read())
+from nqcs.kernels.generated import indirect_module
+getattr(indirect_module(), entry).compile(argt)
+"""
+
+
+def prewarm(argt, entry="kernel"):
+    """Start compiling the shared kernel for the argument types ``argt`` in a helper process, when it is in
+    neither this process nor the disk cache.
+
+    The first model of user functions on a machine waits for two compiles: its own functions (about 2 s)
+    and the shared kernel (about 8 s), one after the other, since numba compiles one function at a time in
+    a process. The helper compiles the kernel into the disk cache on another core while this process
+    compiles the model's functions; the first call then loads it (:meth:`IndirectKernel.__call__` waits
+    for the helper). Off with ``NQCS_COMPILE_HELPER=0``; a helper that cannot start, fails or is
+    interrupted leaves the compile to this process, as before.
+    """
+    import os
+    import pickle
+    import subprocess
+    import sys
+
+    key = (entry, argt)
+    if key in _HELPERS or os.environ.get("NQCS_COMPILE_HELPER", "1") == "0" or (os.cpu_count() or 1) < 2:
+        return
+    _HELPERS[key] = None
+    try:
+        from .generated import indirect_module
+
+        kern = getattr(indirect_module(), entry)
+        if argt in kern.overloads or _on_disk(kern, argt):
+            return                                   # compiled here, or on disk: nothing to wait for
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([p for p in sys.path if p] +
+                                                          [os.environ.get("PYTHONPATH", "")]))
+        proc = subprocess.Popen([sys.executable, "-c", _HELPER_CODE], stdin=subprocess.PIPE,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        proc.stdin.write(pickle.dumps((entry, argt)))
+        proc.stdin.close()
+    except Exception:  # noqa: BLE001 - no helper: this process compiles, as without one
+        return
+    _HELPERS[key] = proc
+
+
+def _on_disk(kern, argt) -> bool:
+    """Whether numba's disk cache holds ``kern`` for ``argt`` (its index read, the code not loaded)."""
+    try:
+        cache = kern._cache
+        return cache._index_key(argt, kern.targetctx.codegen()) in cache._cache_file._load_index()
+    except Exception:  # noqa: BLE001 - another numba: load it to know (it is loaded again at the call)
+        return kern._cache.load_overload(argt, kern.targetctx) is not None
+
+
+def _await_helper(entry, argt, timeout=600.0):
+    """Wait for the helper compiling ``(entry, argt)``, if one runs; Ctrl-C stops it."""
+    proc = _HELPERS.get((entry, argt))
+    if proc is None:
+        return
+    _HELPERS[(entry, argt)] = None
+    import subprocess
+
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()                                  # this process compiles instead
+    except BaseException:                            # Ctrl-C: the helper goes too
+        proc.kill()
+        raise
