@@ -361,19 +361,25 @@ def main(argv=None):
         res["batch_10000_s"] = res.pop("batch_80_s_quick") * 125
         res["note"] = "--quick: batch times extrapolated from 40 and 80 runs; not a measurement of the goals"
 
-    # a model of user functions (an inverted pendulum): the first process compiles, a later one loads
+    # a model of user functions (an inverted pendulum): the first process compiles, a later one loads; the
+    # first process is measured on a fresh cache folder each time, the median of three (one, --quick)
     with tempfile.TemporaryDirectory() as tmp:
         Path(tmp, "benchuser.py").write_text(USER_MODULE)
-        env = dict(os.environ, NQCS_CACHE_DIR=str(Path(tmp, "cache")),
-                   PYTHONPATH=os.pathsep.join([tmp, str(ROOT / "src")]))
-        times_u = []
-        for k in range(3):
-            if k == 2:      # another model (its damping edited): nqcs's shared kernel is on the machine by now
+        colds = []
+        for k in range(1 if args.quick else 3):
+            env = dict(os.environ, NQCS_CACHE_DIR=str(Path(tmp, f"cache{k}")),
+                       PYTHONPATH=os.pathsep.join([tmp, str(ROOT / "src")]))
+            p = subprocess.run([sys.executable, "-c", USER_SNIPPET], capture_output=True, text=True, check=True, env=env)
+            colds.append(float(p.stdout.split()[0]))
+        times_u = [statistics.median(colds)]
+        for k in range(2):
+            if k == 1:      # another model (its damping edited): nqcs's shared kernel is on the machine by now
                 Path(tmp, "benchuser.py").write_text(USER_MODULE.replace("0.1 * x[1]", "0.2 * x[1]"))
             p = subprocess.run([sys.executable, "-c", USER_SNIPPET], capture_output=True, text=True, check=True, env=env)
             times_u.append(float(p.stdout.split()[0]))
         res["user_compile_cold_s"], res["user_compile_cached_s"], res["user_compile_new_model_s"] = times_u
         raw["user_compile_s"] = times_u
+        raw["user_compile_cold_s"] = colds
         log(f"user-function model (pendulum): first process on a fresh cache {times_u[0]:.2f} s (nqcs's shared "
             f"kernel included), second {times_u[1]:.2f} s, an edited model {times_u[2]:.2f} s")
 
