@@ -333,9 +333,11 @@ def main(argv=None):
     one = median_time(lambda: nqcs.simulate(all_user_sys, 23.0, engine="fast", store="events", **kw), 3)[0]
     n_b = 1000 if not args.quick else 40
     xpb = np.random.default_rng(1).normal(scale=0.5, size=(n_b, 4))
-    t0 = time.perf_counter()
-    nqcs.simulate_batch(all_user_sys, 23.0, xp0=xpb, xr0=ra.XR0, max_step=1e-3)
-    tb = time.perf_counter() - t0
+    # the median of three batches (a burst of load on this shared machine lands on one of them, not on all);
+    # the first also pays the workers' kernel loads
+    tb, raw["batch_user_1000_s"] = median_time(
+        lambda: nqcs.simulate_batch(all_user_sys, 23.0, xp0=xpb, xr0=ra.XR0, max_step=1e-3), 1 if args.quick else 3,
+        warmup=0)
     res["batch_user_1000_s"] = tb * (1000 / n_b)
     res["batch_user_efficiency"] = n_b * one / (tb * os.cpu_count())
     log(f"batch of {n_b} user-function runs: {tb:.2f} s, parallel efficiency {res['batch_user_efficiency']:.2f} "
