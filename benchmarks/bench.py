@@ -273,13 +273,46 @@ def main(argv=None):
         raw["cached_start_s"] = walls
         log(f"cached start (fresh process, warm cache): {w:.2f} s; peak RSS {rss:.0f} MB")
 
-    res["fast_s"], raw["fast_s"] = median_time(
-        lambda: nqcs.simulate(sysm, 23.0, engine="fast", store="events", **kw), max(reps, 5) * 3)
+    # a model of user functions (an inverted pendulum): the first process compiles, a later one loads; measured
+    # here, beside cold_compile_s and before the minutes of two-core load of the batches (measured after them,
+    # in make bench, 9.9-10.8 s; the same processes alone, or after a 4-s batch, 8.0-8.6 s); the
+    # first process is measured on a fresh cache folder each time, the median of three (one, --quick)
+    with tempfile.TemporaryDirectory() as tmp:
+        Path(tmp, "benchuser.py").write_text(USER_MODULE)
+        colds = []
+        for k in range(1 if args.quick else 3):
+            env = dict(os.environ, NQCS_CACHE_DIR=str(Path(tmp, f"cache{k}")),
+                       PYTHONPATH=os.pathsep.join([tmp, str(ROOT / "src")]))
+            p = subprocess.run([sys.executable, "-c", USER_SNIPPET], capture_output=True, text=True, check=True, env=env)
+            colds.append(float(p.stdout.split()[0]))
+        times_u = [statistics.median(colds)]
+        for k in range(2):
+            if k == 1:      # another model (its damping edited): nqcs's shared kernel is on the machine by now
+                Path(tmp, "benchuser.py").write_text(USER_MODULE.replace("0.1 * x[1]", "0.2 * x[1]"))
+            p = subprocess.run([sys.executable, "-c", USER_SNIPPET], capture_output=True, text=True, check=True, env=env)
+            times_u.append(float(p.stdout.split()[0]))
+        res["user_compile_cold_s"], res["user_compile_cached_s"], res["user_compile_new_model_s"] = times_u
+        raw["user_compile_s"] = times_u
+        raw["user_compile_cold_s"] = colds
+        log(f"user-function model (pendulum): first process on a fresh cache {times_u[0]:.2f} s (nqcs's shared "
+            f"kernel included), second {times_u[1]:.2f} s, an edited model {times_u[2]:.2f} s")
+
+    # fast_s and handwritten_numba_s alternate, run by run, so that their ratio (a goal) compares the two under
+    # the same load (measured one after the other, a burst of load lands on one of them)
+    fast_run = lambda: nqcs.simulate(sysm, 23.0, engine="fast", store="events", **kw)  # noqa: E731
+    fast_run(), bl.numba_loop(23.0)
+    ts_f, ts_h = [], []
+    for _ in range(max(reps, 5) * 3):
+        for fn, ts in ((fast_run, ts_f), (lambda: bl.numba_loop(23.0), ts_h)):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+    res["fast_s"], raw["fast_s"] = statistics.median(ts_f), ts_f
+    res["handwritten_numba_s"], raw["handwritten_numba_s"] = statistics.median(ts_h), ts_h
     res["fast_full_store_s"], raw["fast_full_store_s"] = median_time(
         lambda: nqcs.simulate(sysm, 23.0, engine="fast", **kw), max(reps, 5) * 3)
     log(f"fast engine: {res['fast_s'] * 1e3:.2f} ms (event log only), {res['fast_full_store_s'] * 1e3:.2f} ms "
         "(full trajectory)")
-    res["handwritten_numba_s"], raw["handwritten_numba_s"] = median_time(lambda: bl.numba_loop(23.0), max(reps, 5) * 3)
     log(f"hand-written numba loop: {res['handwritten_numba_s'] * 1e3:.2f} ms")
     res["reference_s"], raw["reference_s"] = median_time(
         lambda: nqcs.simulate(sysm, 23.0, engine="reference", **kw), reps)
@@ -362,28 +395,6 @@ def main(argv=None):
         res["batch_1000_s"] = res.pop("batch_40_s_quick") * 25
         res["batch_10000_s"] = res.pop("batch_80_s_quick") * 125
         res["note"] = "--quick: batch times extrapolated from 40 and 80 runs; not a measurement of the goals"
-
-    # a model of user functions (an inverted pendulum): the first process compiles, a later one loads; the
-    # first process is measured on a fresh cache folder each time, the median of three (one, --quick)
-    with tempfile.TemporaryDirectory() as tmp:
-        Path(tmp, "benchuser.py").write_text(USER_MODULE)
-        colds = []
-        for k in range(1 if args.quick else 3):
-            env = dict(os.environ, NQCS_CACHE_DIR=str(Path(tmp, f"cache{k}")),
-                       PYTHONPATH=os.pathsep.join([tmp, str(ROOT / "src")]))
-            p = subprocess.run([sys.executable, "-c", USER_SNIPPET], capture_output=True, text=True, check=True, env=env)
-            colds.append(float(p.stdout.split()[0]))
-        times_u = [statistics.median(colds)]
-        for k in range(2):
-            if k == 1:      # another model (its damping edited): nqcs's shared kernel is on the machine by now
-                Path(tmp, "benchuser.py").write_text(USER_MODULE.replace("0.1 * x[1]", "0.2 * x[1]"))
-            p = subprocess.run([sys.executable, "-c", USER_SNIPPET], capture_output=True, text=True, check=True, env=env)
-            times_u.append(float(p.stdout.split()[0]))
-        res["user_compile_cold_s"], res["user_compile_cached_s"], res["user_compile_new_model_s"] = times_u
-        raw["user_compile_s"] = times_u
-        raw["user_compile_cold_s"] = colds
-        log(f"user-function model (pendulum): first process on a fresh cache {times_u[0]:.2f} s (nqcs's shared "
-            f"kernel included), second {times_u[1]:.2f} s, an edited model {times_u[2]:.2f} s")
 
     # Theorem 1's constants from LMIs (issue 11): the batch reactor, both protocols
     try:
