@@ -566,9 +566,7 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                               cin)
             t = tt
             z_ok = False
-            # store after the flow
-            for i in range(N):
-                taus[i] = (tau0[i] + t) if math.isnan(tlast[i]) else t - tlast[i]
+            # store after the flow (the timers only where a point is stored)
             s2 = 0.0
             if track:
                 for k in range(n_p):
@@ -586,6 +584,8 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
             calls += 1
             last_kept = keep
             if keep:
+                for i in range(N):
+                    taus[i] = (tau0[i] + t) if math.isnan(tlast[i]) else t - tlast[i]
                 if not z_ok:
                     sig(t, x, zhat, mask, P, z, cin)
                     z_ok = True
@@ -754,26 +754,14 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
             if info[7] != 0.0:                         # Ctrl-C in the caller: stop within ~4096 events
                 status = _K_CANCEL
                 break
-        # store after the jump
-        for ii in range(N):
-            taus[ii] = (tau0[ii] + t) if math.isnan(tlast[ii]) else t - tlast[ii]
-        s2 = 0.0
-        if track:
-            for k in range(n_p):
-                dlt = x[k] - x[n_p + k]
-                s2 += dlt * dlt
-        else:                                 # y_p - y_r where the states differ
-            if not z_ok:
-                sig(t, x, zhat, mask, P, z, cin)
-                z_ok = True
-            for k in range(n_y):
-                dlt = z[k] - z[n_y + k]
-                s2 += dlt * dlt
-        max_eta = max(max_eta, math.sqrt(s2))
+        # store after the jump. |eta| is not taken again: a jump leaves x and t, so x_p - x_r and the outputs
+        # y(t, x) are those of the point before it, already in max_eta
         keep = store_every > 0 and calls % store_every == 0
         calls += 1
         last_kept = keep
         if keep:
+            for ii in range(N):
+                taus[ii] = (tau0[ii] + t) if math.isnan(tlast[ii]) else t - tlast[ii]
             if not z_ok:
                 sig(t, x, zhat, mask, P, z, cin)
                 z_ok = True
