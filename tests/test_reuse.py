@@ -132,3 +132,43 @@ def test_the_kept_model_goes_with_its_system_and_never_into_a_copy_or_a_pickle()
     del sysm
     gc.collect()
     assert alive() is None                                            # no table keeps the system alive
+
+
+@pytest.mark.xfail(strict=True, reason="known bug, not fixed yet: numba freezes a closure's cells when it compiles "
+                   "the function, and neither the compiled twin's cache (pack._twin) nor the per-process kernel's "
+                   "key (generated._PP) covers them, so the same function object with an edited cell runs its old "
+                   "value in the compiled engine (a freshly built system with that function too); "
+                   "simulate's kept model no longer adds to it (a closure gets no fingerprint)")
+def test_a_closure_whose_cell_changes_between_calls_is_never_served_stale():
+    # found by an adversarial check: the second call ran the first call's k
+    def make(k):
+        def dyn(t, x, u, p):
+            return np.array([x[1], -k * x[0] - x[1] + u[0]])
+        return dyn
+
+    def out(t, x, u, p):
+        return np.array([x[0], x[1]])
+
+    def build(f):
+        plant = nqcs.System(2, 1, 2, dynamics=f, output=out, name="plant")
+        nodes = [nqcs.Node("y1", ["yp[0]", "yr[0]"]), nqcs.Node("y2", ["yp[1]", "yr[1]"]), nqcs.Node("u", ["uc[0]"])]
+        return nqcs.NetworkedSystem(plant=plant, controller=nqcs.System.static_gain([[-1.0, -1.0, 1.0, 1.0]]),
+                                    networks=[nqcs.Network("net", nodes, T=0.05, Delta=0.01)])
+
+    f = make(2.0)
+    sysm = build(f)
+    first = nqcs.simulate(sysm, 0.5, engine="fast", **KW)
+    f.__closure__[0].cell_contents = 5.0
+    second = nqcs.simulate(sysm, 0.5, engine="fast", **KW)
+    assert not np.allclose(first.x_p[-1], second.x_p[-1])
+    assert_same(second, nqcs.simulate(build(make(5.0)), 0.5, engine="reference", **KW))
+
+
+def test_a_large_array_inside_a_tuple_global_is_hashed_by_its_values():
+    from nqcs.kernels.generated import _code_digest
+
+    g = {"BIG": (np.full(2000, 2.0),)}
+    exec("def f(t, x, u, p):\n    return -BIG[0][1000] * x\n", g)     # noqa: S102 - a test's own text
+    before = _code_digest([g["f"]])
+    g["BIG"][0][1000] = 5.0
+    assert _code_digest([g["f"]]) != before

@@ -304,6 +304,8 @@ def _fingerprint(system):
             return None                   # a callable object: its fields may change
         codes.append(py.__code__)
         if not (py.__module__ or "").startswith("nqcs."):
+            if py.__closure__ or py.__kwdefaults__:
+                return None               # a closure's cells (or keyword defaults) may change: prepared anew
             users.append(f)
     return tuple(parts), tuple(fns), tuple(codes), _code_digest(users) if users else ""
 

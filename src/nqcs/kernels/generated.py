@@ -170,10 +170,10 @@ def _code_digest(objs) -> str:
             h.update(f"{tag} {v.dtype} {v.shape}".encode())
             h.update(np.ascontiguousarray(v).tobytes())
         elif isinstance(v, tuple):
-            try:
-                h.update(repr((tag, v)).encode())
-            except Exception:  # noqa: BLE001
-                pass
+            # item by item: repr() shortens an array of over 1,000 entries to "...", hiding an edit inside it
+            h.update(f"{tag} tuple {len(v)}".encode())
+            for k, item in enumerate(v):
+                value(f"{tag}[{k}]", item)
 
     def walk(obj, depth):
         py = getattr(obj, "py_func", obj)
