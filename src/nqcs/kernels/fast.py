@@ -446,8 +446,8 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     R_t, R_j, R_x, R_zh, R_e, R_z, R_mu, R_tau, R_kap, R_b, R_m = R
     E_t, E_j, E_net, E_kind, E_node, E_tx, E_gam, E_sat = E
     N = g_off.size - 1
-    # the state's length: _STATIC_NX where the kernel's flow fixes it (a registered fused flow; replaced by its
-    # value in the generated text, so that RK4's loops have a constant length), else the array's
+    # the state's length: fixed where the kernel's flow fixes it (a registered fused flow; the generated text
+    # has its value for the constant, so that RK4's loops have a constant length), else the array's
     nx = x.size if _STATIC_NX == 0 else _STATIC_NX
     nz = zhat.size
     # the work arrays of the flows: RK4 stages k1-k4 and xt, the Dormand-Prince stages K and xn (method 1), the

@@ -279,44 +279,34 @@ def {rhs}(t, x, zhat, mask, P, dx, z, cin):
                    z, cin)
 '''
 
-# the shared kernel's two flow functions (nqcs.kernels.indirect): one fixed signature, called through a pointer;
-# the parameters arrive as one float vector B and are rebuilt here by _q (views into B; the layout is this
-# text's), then the model's flow (its own callables, the linear family or a fused flow map) runs on them.
-# When every callable writes into its output (nothing returns an array), the two are compiled without numba's
-# reference counting ({nrt} = ", _nrt=False"): their views into B and the kernel's borrowed arrays cost a call
-# of NRT_incref/NRT_decref each otherwise, twelve a right-hand side (about 4 % of a run)
+# for the shared kernel (nqcs.kernels.indirect), whose two flow functions (_FLOW_CALLED) have one fixed
+# signature and are called through a pointer: the parameters arrive as one float vector B and are rebuilt by _q
+# (views into B; the layout is this text's), then the model's flow (its own callables, the linear family or a
+# fused flow map) runs on them. When every callable writes into its output (nothing returns an array), the two
+# are compiled without numba's reference counting ({nrt} = ", _nrt=False"): their views into B and the kernel's
+# borrowed arrays cost a call of NRT_incref/NRT_decref each otherwise, twelve a right-hand side (about 4 % of a run)
 _FLOW_INDIRECT = '''
 
 @njit(cache=_C, inline="always")
 def _q(B):
     return {q}
-
-
-@njit(cache=_C{nrt})
-def sig(t, x, zhat, mask, B, z, cin):
-    _self._fsig(t, x, zhat, mask, _q(B), z, cin)
-
-
-@njit(cache=_C{nrt})
-def rhs(t, x, zhat, mask, B, dx, z, cin):
-    _self._frhs(t, x, zhat, mask, _q(B), dx, z, cin)
 '''
 
 
-# the kernel's two flow functions in a kernel of its own: the flow inlined into one function each, which the
-# kernel calls. The kernel never inlines them itself: at its ten call sites of sig and four of rhs (RK4's
+# the kernel's two flow functions (the shared kernel's: with B and _q(B); a kernel of its own's: with P): the flow
+# inlined into one function each, which the kernel calls. A kernel of its own never inlines them itself: at its ten call sites of sig and four of rhs (RK4's
 # stages) numba would copy the flow's IR into the loop, and that made a cold compile about 2.5 s longer with the
 # same run time (the paper's case)
-_FLOW_DIRECT = '''
+_FLOW_CALLED = '''
 
-@njit(cache=_C)
-def sig(t, x, zhat, mask, P, z, cin):
-    _self._fsig(t, x, zhat, mask, P, z, cin)
+@njit(cache=_C{nrt})
+def sig(t, x, zhat, mask, {B}, z, cin):
+    _self._fsig(t, x, zhat, mask, {P}, z, cin)
 
 
-@njit(cache=_C)
-def rhs(t, x, zhat, mask, P, dx, z, cin):
-    _self._frhs(t, x, zhat, mask, P, dx, z, cin)
+@njit(cache=_C{nrt})
+def rhs(t, x, zhat, mask, {B}, dx, z, cin):
+    _self._frhs(t, x, zhat, mask, {P}, dx, z, cin)
 '''
 
 
@@ -466,7 +456,7 @@ def _body():
         params = [a.arg for a in fn.args.args]
         assert tuple(params[:7]) == _HOOKS, params[:7]
         body = "\n".join(src.splitlines()[fn.body[1].lineno - 1:])          # after the docstring
-        assert body.count("_WITH_RK45") == 1 and body.count("_STATIC_NX") == 3
+        assert body.count("_WITH_RK45") == 1 and body.count("_STATIC_NX") == 2
         codes, names = [fast._kernel_body.__code__], set()
         while codes:                                                       # and its nested code, if any
             c = codes.pop()
@@ -675,9 +665,10 @@ def build_kernel(flow, pieces=(), inplace=(), nx=0):
         body.append(f"\nINPLACE = {tuple(done)!r}")
     if indirect:
         in_place = inner[0] == "user" and all(into or k in done for k, into in enumerate(inner[3]))
-        body.append(_FLOW_INDIRECT.format(q=flow[2], nrt=", _nrt=False" if in_place else ""))
+        body.append(_FLOW_INDIRECT.format(q=flow[2]))
+        body.append(_FLOW_CALLED.format(nrt=", _nrt=False" if in_place else "", B="B", P="_q(B)"))
     else:
-        body.append(_FLOW_DIRECT)
+        body.append(_FLOW_CALLED.format(nrt="", B="P", P="P"))
     for k, p in enumerate(pieces):
         refs.add(f"u{k}", p.fn, p.fn if hasattr(p.fn, "py_func") else None)
     if indirect:
