@@ -82,7 +82,7 @@ def test_user_functions_are_keyed_by_identity_not_by_id():
     jitted = [pack._twin(f, nqcs.System(1, 1, 1, dynamics=f, output=nqcs.LinearMap(np.eye(1), np.zeros((1, 1)))),
                          "plant", "dynamics", 1, 1, 1)[0] for f in fns]
     assert len({id(j) for j in jitted}) == 3
-    assert all(pack._USER_JIT[f] is j for f, j in zip(fns, jitted))
+    assert all(pack._USER_JIT[f][1] is j for f, j in zip(fns, jitted))          # (digest, dispatcher)
 
 
 def test_one_status_enum_serves_kernels_front_door_and_results():

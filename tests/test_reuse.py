@@ -134,11 +134,6 @@ def test_the_kept_model_goes_with_its_system_and_never_into_a_copy_or_a_pickle()
     assert alive() is None                                            # no table keeps the system alive
 
 
-@pytest.mark.xfail(strict=True, reason="known bug, not fixed yet: numba freezes a closure's cells when it compiles "
-                   "the function, and neither the compiled twin's cache (pack._twin) nor the per-process kernel's "
-                   "key (generated._PP) covers them, so the same function object with an edited cell runs its old "
-                   "value in the compiled engine (a freshly built system with that function too); "
-                   "simulate's kept model no longer adds to it (a closure gets no fingerprint)")
 def test_a_closure_whose_cell_changes_between_calls_is_never_served_stale():
     # found by an adversarial check: the second call ran the first call's k
     def make(k):
@@ -172,3 +167,78 @@ def test_a_large_array_inside_a_tuple_global_is_hashed_by_its_values():
     before = _code_digest([g["f"]])
     g["BIG"][0][1000] = 5.0
     assert _code_digest([g["f"]]) != before
+
+
+def _plant_system(dyn):
+    def out(t, x, u, p):
+        return np.array([x[0], x[1]])
+
+    plant = nqcs.System(2, 1, 2, dynamics=dyn, output=out, name="plant")
+    nodes = [nqcs.Node("y1", ["yp[0]", "yr[0]"]), nqcs.Node("y2", ["yp[1]", "yr[1]"]), nqcs.Node("u", ["uc[0]"])]
+    return nqcs.NetworkedSystem(plant=plant, controller=nqcs.System.static_gain([[-1.0, -1.0, 1.0, 1.0]]),
+                                networks=[nqcs.Network("net", nodes, T=0.05, Delta=0.01)])
+
+
+def test_a_global_of_a_function_without_a_module_edited_between_two_systems_is_never_served_stale():
+    # a function typed interactively (no importable module): the compiled engine injects it into a kernel of
+    # this process; a second system built with the same function after its global changed runs the new value
+    g = {"np": np, "K": 2.0}
+    exec("def dyn(t, x, u, p):\n    return np.array([x[1], -K * x[0] - x[1] + u[0]])\n", g)  # noqa: S102
+    first = nqcs.simulate(_plant_system(g["dyn"]), 0.5, engine="fast", **KW)
+    g["K"] = 5.0
+    second = nqcs.simulate(_plant_system(g["dyn"]), 0.5, engine="fast", **KW)
+    assert not np.allclose(first.x_p[-1], second.x_p[-1])
+    assert_same(second, nqcs.simulate(_plant_system(g["dyn"]), 0.5, engine="reference", **KW))
+
+
+def test_a_closure_cell_holding_a_function_is_followed():
+    from nqcs.kernels.generated import _code_digest
+
+    def make(helper):
+        def f(t, x, u, p):
+            return helper(x)
+        return f
+
+    def double(x):
+        return 2.0 * x
+
+    def triple(x):
+        return 3.0 * x
+
+    f = make(double)
+    before = _code_digest([f])
+    f.__closure__[0].cell_contents = triple
+    assert _code_digest([f]) != before
+
+
+def test_a_constant_of_a_module_reached_through_another_module_is_hashed(tmp_path, monkeypatch):
+    import sys
+
+    from nqcs.kernels.generated import _code_digest
+
+    pkg = tmp_path / "nqcs_test_pkg_chain"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("from . import sub\n")
+    (pkg / "sub.py").write_text("K = 2.0\n")
+    (tmp_path / "nqcs_test_chain_user.py").write_text(
+        "import nqcs_test_pkg_chain as pkg\n\ndef f(t, x, u, p):\n    return -pkg.sub.K * x\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    user = importlib.import_module("nqcs_test_chain_user")
+    try:
+        before = _code_digest([user.f])
+        sys.modules["nqcs_test_pkg_chain.sub"].K = 5.0
+        assert _code_digest([user.f]) != before
+    finally:
+        for m in ("nqcs_test_chain_user", "nqcs_test_pkg_chain", "nqcs_test_pkg_chain.sub"):
+            sys.modules.pop(m, None)
+
+
+def test_keyword_defaults_are_hashed():
+    from nqcs.kernels.generated import _code_digest
+
+    def f(t, x, u, p, *, k=2.0):
+        return -k * x
+
+    before = _code_digest([f])
+    f.__kwdefaults__["k"] = 5.0
+    assert _code_digest([f]) != before

@@ -32,7 +32,7 @@ class NotCompilable(Exception):
 
 
 
-_USER_JIT = weakref.WeakKeyDictionary()   # the user's function object -> its numba dispatcher
+_USER_JIT = weakref.WeakKeyDictionary()   # the user's function object -> (its code digest, its numba dispatcher)
 
 
 def _typed_params(params, where):
@@ -90,15 +90,20 @@ def _twin(fn, system, role, what, n_x, n_u, n_out):
     # a user function: compile it with numba, then call it once to check that it compiles and its shape
     from .model import params_key
 
+    from ..kernels.generated import _code_digest
+
     pk = params_key(system.params)
-    key = None if pk is None else (fn, where, n_x, n_u, n_out, pk)
+    # the digest of the function's code, closure cells and globals: numba freezes them when it compiles, so an
+    # edited cell or global needs a new dispatcher (and a new check)
+    digest = _code_digest([fn])
+    key = None if pk is None else (fn, where, n_x, n_u, n_out, pk, digest)
     try:
         got = _TRIED.get(key) if key is not None else None
     except TypeError:
         key = got = None
     if got is not None:
         return got
-    got = _twin_user(fn, system, where, n_x, n_u, n_out)
+    got = _twin_user(fn, system, where, n_x, n_u, n_out, digest)
     if key is not None:
         if len(_TRIED) > 256:
             _TRIED.clear()
@@ -109,14 +114,14 @@ def _twin(fn, system, role, what, n_x, n_u, n_out):
 _TRIED: dict = {}   # (function, role, sizes, parameter values) -> its checked twin: each is tried once per process
 
 
-def _twin_user(fn, system, where, n_x, n_u, n_out):
+def _twin_user(fn, system, where, n_x, n_u, n_out, digest):
     import numba
 
     try:
-        jf = _USER_JIT.get(fn)
+        dg, jf = _USER_JIT.get(fn, (None, None))
     except TypeError:
-        jf = None
-    if jf is None:
+        dg = jf = None
+    if jf is None or dg != digest:
         try:
             # cached next to the user's file, so a later process loads it (a function without a file,
             # typed interactively, is compiled without the cache)
@@ -124,7 +129,7 @@ def _twin_user(fn, system, where, n_x, n_u, n_out):
         except Exception as err:  # noqa: BLE001 - any failure means "cannot compile"
             raise NotCompilable(f"{where}: numba cannot compile {getattr(fn, '__qualname__', fn)!r}: {err}") from None
         try:
-            _USER_JIT[fn] = jf
+            _USER_JIT[fn] = (digest, jf)
         except TypeError:
             pass
     # params as a named tuple read by literal keys (nqcs.compile.params: no lookup per access); a function

@@ -133,8 +133,8 @@ def _code_digest(objs) -> str:
     numba compiles the functions in memory and freezes the module globals they read; the source file
     on disk may differ (edited after the import) and a helper module may have changed. So the key of a
     generated module covers the bytecode of every user function it calls, of the functions those call
-    (followed through their globals and module attributes), and the values of the plain globals they
-    read (numbers, strings, tuples, arrays). nqcs's, numba's and numpy's own code is left out (nqcs's
+    (followed through their globals, closure cells and module attributes, ``pkg.sub.K`` included), and
+    the values of the plain globals, cells and defaults they read (numbers, strings, tuples, arrays). nqcs's, numba's and numpy's own code is left out (nqcs's
     kernel sources and the versions are hashed separately).
     """
     import types as _t
@@ -187,26 +187,48 @@ def _code_digest(objs) -> str:
             return
         code_bytes(code)
         value(f"{py.__qualname__}.defaults", py.__defaults__)
+        kw = py.__kwdefaults__ or {}
+        for name in sorted(kw):
+            value(f"{py.__qualname__}.kwdefaults.{name}", kw[name])
+        # a closure's cells: numba freezes their values when it compiles the function, as it does globals
+        for name, cell in zip(code.co_freevars, py.__closure__ or ()):
+            try:
+                v = cell.cell_contents
+            except ValueError:                             # a cell not filled yet
+                h.update(f"{name} <empty cell>".encode())
+                continue
+            one(name, v, code, depth)
         g = getattr(py, "__globals__", {})
         used = names(code)
         for name in used:
-            if name not in g:
+            if name in g:
+                one(name, g[name], code, depth, used)
+
+    def one(name, v, code, depth, used=None):
+        if isinstance(v, _t.ModuleType):
+            module(v, used if used is not None else names(code), depth, set())
+        elif hasattr(getattr(v, "py_func", v), "__code__"):
+            walk(v, depth + 1)
+        else:
+            value(name, v)
+
+    def module(v, used, depth, on_path):
+        # the attributes of a module the code names (``helpers.K``), and those of a module reached through
+        # it (``pkg.sub.K``): every name the code uses is looked up in each module on the way
+        if v.__name__.split(".")[0] in ("nqcs", "numba", "numpy", "math", "cmath", "builtins") or id(v) in on_path:
+            return
+        on_path = on_path | {id(v)}
+        d = vars(v)
+        for attr in used:
+            if attr not in d:
                 continue
-            v = g[name]
-            if isinstance(v, _t.ModuleType):
-                if v.__name__.split(".")[0] in ("nqcs", "numba", "numpy", "math", "cmath", "builtins"):
-                    continue
-                for attr in used:
-                    if attr in vars(v):
-                        a = vars(v)[attr]
-                        if hasattr(getattr(a, "py_func", a), "__code__"):
-                            walk(a, depth + 1)
-                        else:
-                            value(f"{v.__name__}.{attr}", a)
-            elif hasattr(getattr(v, "py_func", v), "__code__"):
-                walk(v, depth + 1)
+            a = d[attr]
+            if isinstance(a, _t.ModuleType):
+                module(a, used, depth, on_path)
+            elif hasattr(getattr(a, "py_func", a), "__code__"):
+                walk(a, depth + 1)
             else:
-                value(name, v)
+                value(f"{v.__name__}.{attr}", a)
 
     for o in objs:
         walk(o, 0)
@@ -691,7 +713,10 @@ def build_kernel(flow, pieces=(), inplace=(), nx=0):
             text = text.replace("_C = True", "_C = False")
     else:
         note = f"per process (not cached): {refs.why}"
-    pkey = (text, tuple(id(o) for o in refs.inject.values()))
+    # the injected objects by identity, and what numba freezes of them when it compiles (their code, closure
+    # cells and globals): the same function object with an edited cell needs a module of its own
+    pkey = (text, tuple(id(o) for o in refs.inject.values()),
+            _code_digest([o for o in refs.inject.values() if not isinstance(o, dict)] + refs.objects))
     if pkey not in _PP:
         import types
         import warnings
