@@ -242,3 +242,57 @@ def test_a_run_starting_on_the_reference_is_judged_against_the_reference_scale()
                          xp0=[1.2, 0.0], xr0=[1.0, 0.0], engine="fast")
     assert [w["code"] for w in lost.warnings] == ["tracking-lost"] and "of the largest |x_r|" in lost.warnings[0][
         "message"]
+
+
+def _kernel_counts(monkeypatch, system, t_final, **kw):
+    """The (N, 3) counts the engine handed to the diagnostics, and the result."""
+    import importlib
+
+    sim_mod = importlib.import_module("nqcs.simulate")
+    got = []
+    real = sim_mod.diagnose
+
+    def spy(model, res, counts=None):
+        got.append(counts)
+        return real(model, res, counts)
+
+    monkeypatch.setattr(sim_mod, "diagnose", spy)
+    res = run(system, t_final, **kw)
+    return got[-1], res
+
+
+@pytest.mark.parametrize("case", ["saturating", "two-networks-tod", "user-protocol", "diverges"])
+@pytest.mark.parametrize("engine", ["fast", "reference"])
+def test_the_counts_an_engine_hands_the_diagnostics_are_those_of_its_event_log(monkeypatch, case, engine):
+    # the compiled kernel counts samples, transmissions and saturations as it logs them (the log goes cold
+    # in the cache before the diagnostics read it); the counts must be the log's, whatever the path
+    from nqcs.results import log_counts
+    from user_pieces import SampleCycle
+
+    if case == "saturating":
+        sysm = loop(pairs(nqcs.UniformQuantizer(0.01, 0.05), nqcs.Zoom(mu0=1.0, omega=1.0)), ETM)
+    elif case == "two-networks-tod":
+        sysm = loop([nqcs.Node("p", ["yp[0]", "yr[0]"], nqcs.UniformQuantizer(0.05, 3.0), nqcs.Zoom(mu0=0.5)),
+                     nqcs.Node("v", ["yp[1]", "yr[1]"])], ETM, actuator_net=True)
+        sysm = nqcs.NetworkedSystem(plant=sysm.plant, controller=sysm.controller, networks=[
+            nqcs.Network("bus", sysm.networks[0].nodes, T=0.05, Delta=0.01, protocol="tod", trigger=ETM),
+            nqcs.Network("act", sysm.networks[1].nodes, T=0.03, Delta=0.005)])
+    elif case == "user-protocol":
+        sysm = loop(pairs(), ETM)
+        sysm = nqcs.NetworkedSystem(plant=sysm.plant, controller=sysm.controller, networks=[
+            nqcs.Network("bus", sysm.networks[0].nodes, T=0.05, Delta=0.01, protocol=SampleCycle(), trigger=ETM)])
+    else:
+        sysm = loop(pairs(nqcs.UniformQuantizer(0.01, 0.05)), A=UNSTABLE, K=[[0.0, 0.0, 0.0, 0.0]])
+    counts, res = _kernel_counts(monkeypatch, sysm, engine=engine, max_norm=1e3 if case == "diverges" else 1e8,
+                                 t_final=10.0 if case == "diverges" else 2.0)
+    assert res.meta["engine"] == engine
+    want = log_counts(res.event_network, res.event_kind, res.event_transmitted, res.event_saturated,
+                      len(res.network_names))
+    np.testing.assert_array_equal(counts, want)
+    assert counts.shape == (len(res.network_names), 3) and counts[:, 0].sum() > 0
+    if case == "saturating":
+        assert counts[0, 2] > 0                       # the counts are not all zeros by luck
+    if case == "diverges":
+        assert res.status == "diverged"
+    np.testing.assert_array_equal(counts[:, 0], res.samples)
+    np.testing.assert_array_equal(counts[:, 1], res.transmissions)

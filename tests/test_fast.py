@@ -454,3 +454,41 @@ def test_a_long_compiled_run_reports_progress_while_it_runs():
     # at least one report from the running kernel (about every 0.2 s) before the final one at t_final
     assert len(seen) >= 2 and seen[-1] == 60.0 and all(a < b for a, b in zip(seen, seen[1:]))
     assert 0 < seen[0] < 60.0
+
+
+def test_memo_sin_is_math_sin_bit_for_bit_whatever_it_saw_before():
+    # the fused flows' memo (nqcs.kernels.fast.memo_sin, FLOW_MEMO): a remembered sine is returned only for the
+    # same argument, sign of zero included; a NaN never matches. Checked against math.sin, bit for bit, over
+    # sequences that repeat arguments, alternate them and mix -0.0 with 0.0
+    import math
+    import struct
+
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from nqcs.kernels.fast import memo_sin
+    from numba import njit
+
+    @njit
+    def run(args, slot):
+        cin = np.full(6, np.nan)
+        out = np.empty(args.size)
+        for k in range(args.size):
+            out[k] = memo_sin(cin, 2 * slot[k], args[k])
+        return out
+
+    bits = struct.Struct("<d").pack
+    pool = [0.0, -0.0, math.nan, 1.0, -1.0, 1e-300, 3.0, math.pi, 1e300, math.inf]
+
+    @settings(max_examples=200, deadline=None)
+    @given(st.lists(st.tuples(st.one_of(st.sampled_from(pool), st.floats(allow_nan=True)),
+                              st.integers(0, 2)), min_size=1, max_size=30))
+    def check(seq):
+        args = np.array([a for a, _ in seq])
+        slot = np.array([s for _, s in seq], np.int64)
+        got = run(args, slot)
+        for a, g in zip(args, got):
+            want = math.sin(a) if math.isfinite(a) else math.nan
+            assert (math.isnan(g) and math.isnan(want)) or bits(g) == bits(want), (a, g, want)
+
+    check()

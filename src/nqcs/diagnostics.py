@@ -42,6 +42,7 @@ import math
 import numpy as np
 
 from .triggers import NormW, PaperETM, TrackingErrorPhi, WeightedW
+from .results import log_counts
 
 __all__ = ["diagnose", "WARNING_CODES"]
 
@@ -60,7 +61,7 @@ def _warning(code, network, message):
     return {"code": code, "network": network, "message": message}
 
 
-def diagnose(system, result) -> list[dict]:
+def diagnose(system, result, counts=None) -> list[dict]:
     """Warnings about a run that a plain ``success`` hides (see the module docstring for the codes).
 
     Parameters
@@ -69,6 +70,9 @@ def diagnose(system, result) -> list[dict]:
         The model ``result`` was simulated from (its triggers, layouts and zooms
         explain what the event log shows).
     result : SimulationResult
+    counts : array of shape (N, 3), optional
+        Per network: samples, transmissions and saturations, as :func:`nqcs.results.log_counts`
+        takes them from the event log (the default); ``simulate`` passes the engine's own counts.
 
     Returns
     -------
@@ -77,7 +81,7 @@ def diagnose(system, result) -> list[dict]:
         for a warning about the whole loop. Empty when nothing is wrong.
     """
     sysm = getattr(system, "system", system)      # a compiled Model carries its NetworkedSystem
-    ctx = _Context(sysm, result)
+    ctx = _Context(sysm, result, counts)
     out = []
     for check in _CHECKS:
         out.extend(check(ctx))
@@ -87,20 +91,33 @@ def diagnose(system, result) -> list[dict]:
 class _Context:
     """What every check reads, computed once."""
 
-    def __init__(self, sysm, res):
+    def __init__(self, sysm, res, counts=None):
         self.sysm = sysm
         self.res = res
         self.names = [n.name for n in sysm.networks]
         if len(res.network_names) != len(self.names) or list(res.network_names) != self.names:
             raise ValueError(f"diagnose: the result's networks {res.network_names} are not the system's {self.names}")
-        self.samples = res.samples
-        self.transmissions = res.transmissions
+        n = len(self.names)
+        if counts is None:
+            counts = log_counts(res.event_network, res.event_kind, res.event_transmitted, res.event_saturated, n)
+        self.samples, self.transmissions, self.saturated = counts[:, 0], counts[:, 1], counts[:, 2]
+        self._k0 = None
         self.tracks = res.t.size > 0
-        self.eta_norm = res.tracking_error_norm() if self.tracks else None      # x_p - x_r, or y_p - y_r
         self.t_final = float(res.meta.get("t_final", res.t[-1] if res.t.size else 0.0))
+        self._eta_norm = None
+
+    @property
+    def eta_norm(self):
+        """``|x_p - x_r|`` (or ``|y_p - y_r|``) at the stored points, taken where a check needs it."""
+        if self._eta_norm is None and self.tracks:
+            self._eta_norm = self.res.tracking_error_norm()
+        return self._eta_norm
 
     def sampling(self, i):
-        return (self.res.event_network == i) & (self.res.event_kind == 0)
+        """The log's sampling instants of network ``i`` (a mask), where a check needs them."""
+        if self._k0 is None:
+            self._k0 = self.res.event_kind == 0
+        return (self.res.event_network == i) & self._k0
 
 
 def _check_etm_inert(ctx):
@@ -180,6 +197,8 @@ def _check_saturations(ctx):
     out = []
     res = ctx.res
     for i, name in enumerate(ctx.names):
+        if ctx.saturated[i] == 0:
+            continue
         sel = ctx.sampling(i) & res.event_saturated
         total = int(sel.sum())
         if total == 0:
@@ -203,7 +222,7 @@ def _check_tracking_lost(ctx):
         return []
     t_late = (1.0 - LATE_FRACTION) * ctx.t_final
     late = res.t >= t_late
-    if int(late.sum()) < 2:               # e.g. store="events": the last tenth is not stored
+    if np.count_nonzero(late) < 2:               # e.g. store="events": the last tenth is not stored
         return []
     e0 = float(ctx.eta_norm[0])
     e_late = float(ctx.eta_norm[late].max())

@@ -48,6 +48,24 @@ _ARRAYS = ("t", "j", "x_p", "x_r", "x_c", "z", "zhat", "e", "mu", "tau", "kappa"
            "event_gamma", "event_saturated")
 
 
+def count_by_network(network: np.ndarray, sel: np.ndarray, n: int) -> np.ndarray:
+    """How many of the events selected by the boolean mask ``sel`` each of the ``n`` networks has.
+
+    For a few networks, one ``count_nonzero`` each: a boolean index into the log and a ``bincount``
+    took about 3x as long (25 µs of the paper's 9,200 events, a twentieth of the Python around a run)."""
+    if n <= 8:
+        return np.array([np.count_nonzero(sel & (network == i)) for i in range(n)], dtype=int)
+    return np.bincount(network[sel], minlength=n).astype(int)
+
+
+def log_counts(network, kind, transmitted, saturated, n: int) -> np.ndarray:
+    """Per network, from the event log: sampling instants, transmissions and quantizer saturations at
+    sampling instants, shape ``(n, 3)`` (what the compiled kernel counts as it logs, ``nqcs.kernels.fast``)."""
+    k0 = np.asarray(kind) == 0
+    return np.stack([count_by_network(network, k0, n), count_by_network(network, k0 & transmitted, n),
+                     count_by_network(network, k0 & saturated, n)], axis=1).reshape(n, 3)
+
+
 @dataclass(eq=False)
 class SimulationResult:
     """Trajectories, event log and counts of one run; see the module docstring for shapes."""
@@ -145,13 +163,13 @@ class SimulationResult:
     @property
     def samples(self) -> np.ndarray:
         """Sampling instants per network, shape ``(N,)``."""
-        return np.bincount(self.event_network[self.event_kind == 0], minlength=len(self.network_names)).astype(int)
+        return count_by_network(self.event_network, self.event_kind == 0, len(self.meta["network_names"]))
 
     @property
     def transmissions(self) -> np.ndarray:
         """Successful transmissions (``Gamma >= 0``) per network, shape ``(N,)``."""
-        sel = (self.event_kind == 0) & self.event_transmitted
-        return np.bincount(self.event_network[sel], minlength=len(self.network_names)).astype(int)
+        return count_by_network(self.event_network, (self.event_kind == 0) & self.event_transmitted,
+                                len(self.meta["network_names"]))
 
     def node_transmissions(self, network) -> np.ndarray:
         """Transmissions of each node of ``network`` (name or index)."""

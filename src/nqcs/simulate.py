@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from importlib.metadata import PackageNotFoundError, version
 
 import numpy as np
@@ -11,7 +12,7 @@ from .compile import compile_model
 from .diagnostics import diagnose
 from .errors import STATUS_SUCCESS, check_positive
 from .networks import NetworkedSystem
-from .results import SimulationResult
+from .results import SimulationResult, log_counts
 from .timing import schedule
 
 __all__ = ["simulate", "simulate_prepared", "memory_estimate", "check_options", "check_seed", "METHODS", "ENGINES",
@@ -212,13 +213,14 @@ def simulate(system: NetworkedSystem, t_final: float, *, xp0, xr0, xc0=None, zha
                          max_step=max_step, rtol=rtol, atol=atol, max_norm=max_norm, progress=progress,
                          engine=engine, store_every=store_every)
     if kept is not None and kept is not memo:     # what this call prepared, for the next (one atomic update)
-        new = {k: v for k, v in memo.items() if k[0] == "engine" or (k[0] == "schedule" and k not in kept)}
-        if sum(k[0] == "schedule" for k in kept.copy()) + len(new) > 64:
+        new = {k: v for k, v in memo.items() if k[0] == "engine" or (k not in kept and (
+            k[0] == "schedule" or (k[0] == "memory" and v == "small")))}
+        if sum(k[0] != "engine" for k in kept.copy()) + len(new) > 64:
             new = {k: v for k, v in new.items() if k[0] == "engine"}     # many horizons: their schedules not kept
         kept.update(new)
     return _build_result(model, raw, dict(
         t_final=t_final, method=method, max_step=max_step, rtol=rtol, atol=atol, max_norm=max_norm,
-        seed_entropy=str(ss.entropy), seed_spawn_key=list(ss.spawn_key), engine=used, store=store,
+        seed_entropy=str(ss[0]), seed_spawn_key=list(ss[1]), engine=used, store=store,
         nqcs_version=_package_version()))
 
 
@@ -228,8 +230,9 @@ def _reused(system):
 
     A second ``simulate`` of the same system then skips the model's checks, the packing of its tables and the
     kernel's lookup (about 0.4 ms a call, as much as a tenth of a run of the paper's case). Kept across calls:
-    the prepared engines and the schedules of constant timing (they draw no random numbers); not kept: the
-    memory checks and the schedules of recorded traces (their arrays can be edited in place).
+    the prepared engines, the schedules of constant timing (they draw no random numbers) and the memory checks
+    of runs too small to check; not kept: the other memory checks (the memory available changes) and the
+    schedules of recorded traces (their arrays can be edited in place).
     """
     fp = _fingerprint(system)
     # kept on the system itself (the model refers to its system: a weak-keyed table would keep both alive),
@@ -238,7 +241,8 @@ def _reused(system):
     if got is not None and got[0] == fp:
         # a copy (atomic under the GIL), so that runs in several threads never share a dict
         return got[1], {k: v for k, v in got[2].copy().items()
-                        if k[0] == "engine" or (k[0] == "schedule" and got[3][k[1]])}, got[2]
+                        if k[0] == "engine" or (k[0] == "schedule" and got[3][k[1]])
+                        or (k[0] == "memory" and v == "small")}, got[2]
     model = compile_model(system)
     memo: dict = {}
     if fp is not None:
@@ -270,9 +274,11 @@ def _fingerprint(system):
                     (NormW, WeightedW, TrackingErrorPhi), PaperETM, TimeTriggered, types.FunctionType])
     (params_key, _code_digest, protocols, UniformQuantizer, Zoom, LinearMap, pieces, PaperETM, TimeTriggered,
      FunctionType) = _FP
-    parts, fns = [], []
+    parts, fns, done = [], [], {}
     for s_ in (system.plant, system.reference, system.controller, system.feedforward):
-        key = params_key(s_.params)
+        key = done.get(id(s_.params))          # one dict shared by several systems (the arms) is read once
+        if key is None:
+            key = done[id(s_.params)] = params_key(s_.params)
         if key is None:
             return None
         parts.append(key)
@@ -392,12 +398,15 @@ _SMALL_RUN = 64 * 2.0 ** 20
 
 
 def _check_memory(model, t_final, store_every, engine):
+    """Raise :class:`TooLargeError` for a run this machine cannot hold now; ``"small"`` for a run below
+    :data:`_SMALL_RUN` (which needs no check at a later call either: its estimate depends on the model
+    and the options alone), else ``"checked"`` (checked against the memory available now)."""
     est = memory_estimate(model, t_final, store_every, engine)
     if est["bytes"] <= _SMALL_RUN:       # no machine nqcs runs on lacks this: skip reading /proc/meminfo
-        return
+        return "small"
     avail = _available_memory()
     if est["bytes"] <= 0.8 * avail:
-        return
+        return "checked"
     from .errors import TooLargeError
 
     gib = 2.0 ** 30
@@ -418,8 +427,8 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
     from .timing import Constant, Trace, arrival_times
 
     if ("memory", t_final, store_every, engine) not in memo:
-        _check_memory(model, t_final, store_every, "reference" if engine == "reference" else "fast")
-        memo[("memory", t_final, store_every, engine)] = True
+        memo[("memory", t_final, store_every, engine)] = _check_memory(
+            model, t_final, store_every, "reference" if engine == "reference" else "fast")
 
     xp0 = _vector("xp0", xp0, model.n_p)
     xr0 = _vector("xr0", xr0, model.n_r)
@@ -435,16 +444,25 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
     else:
         zhat_init = _vector("zhat0", zhat0, model.n_z)
 
-    ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-    children = ss.spawn(len(model.nets))
+    # one child SeedSequence per network (SeedSequence.spawn), made only where a schedule is drawn: a timing
+    # law that draws nothing (kept in memo) needs none. A SeedSequence of the caller's is spawned from at
+    # every run, as numpy's rule says (its next use gets other children); an int or None makes a local one
+    if isinstance(seed, np.random.SeedSequence):
+        entropy, spawn_key = seed.entropy, tuple(seed.spawn_key)
+        children = seed.spawn(len(model.nets))
+    else:
+        entropy, spawn_key = (fresh_entropy() if seed is None else seed), ()
+        children = None
     schedules = []
-    for spec, child in zip(model.nets, children):
+    for k_net, spec in enumerate(model.nets):
         net = spec.network
         key = ("schedule", spec.index, t_final)
         if key in memo:
             schedules.append(memo[key])
             continue
-        sch = schedule(net.timing, net.bounds, np.random.default_rng(child), t_final, net.tau0,
+        if children is None:
+            children = np.random.SeedSequence(entropy).spawn(len(model.nets))
+        sch = schedule(net.timing, net.bounds, np.random.default_rng(children[k_net]), t_final, net.tau0,
                        where=f"network '{net.name}'")
         sch = (sch[0], arrival_times(*sch))                # (sampling instants, arrival instants)
         if isinstance(net.timing, (Constant, Trace)):       # draws no random numbers: the same for every seed
@@ -456,8 +474,8 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
         memo[ekey] = _choose_engine(engine, method, model)
     used, prepared, reason, prep_s = memo[ekey]
     if used == "reference" and engine != "reference" and ("memory", t_final, store_every, "reference") not in memo:
-        _check_memory(model, t_final, store_every, "reference")   # a fallback keeps Python objects: more memory
-        memo[("memory", t_final, store_every, "reference")] = True
+        # a fallback keeps Python objects: more memory
+        memo[("memory", t_final, store_every, "reference")] = _check_memory(model, t_final, store_every, "reference")
     if used == "fast":
         import time
 
@@ -509,9 +527,34 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
         raw = _rows_to_arrays(model, reference.run(
             model, t_final, x0, zhat_init, schedules, method=method, max_step=max_step, rtol=rtol, atol=atol,
             max_norm=max_norm, progress=progress, store_every=store_every))
+        ev = raw["event_arrays"]
+        raw["counts"] = log_counts(ev["network"], ev["kind"], ev["transmitted"], ev["saturated"], len(model.nets))
         raw["engine_info"] = {"engine": "reference", "fallback_reason": reason, "kernel_compiled_now": False,
                               "compile_s": round(prep_s, 3)}
-    return raw, used, ss
+    return raw, used, (entropy, spawn_key)
+
+
+def fresh_entropy() -> int:
+    """128 bits from the operating system, as ``SeedSequence(None)`` draws them, taken from a pool of 64
+    draws read at once (one ``os.urandom`` call costs about 12 µs here, a fortieth of the Python around a
+    run). The pool is emptied in a forked child, which never reuses its parent's draws."""
+    try:
+        return _POOL.pop()
+    except IndexError:
+        raw = os.urandom(16 * 64)
+        _POOL.extend(int.from_bytes(raw[k:k + 16], "little") for k in range(0, len(raw), 16))
+        return _POOL.pop()
+
+
+_POOL: list = []
+
+
+def _empty_pool():
+    _POOL.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_empty_pool)
 
 
 def _compile_count(kern) -> int:
@@ -605,11 +648,11 @@ def _build_result(model, raw, options) -> SimulationResult:
         z=A["z"], zhat=A["zhat"], e=A["e"], mu=A["mu"], tau=A["tau"], kappa=A["kappa"], b=A["b"].astype(np.int8),
         m=A["m"],
         event_t=E["t"], event_j=E["j"], event_network=E["network"], event_kind=E["kind"].astype(np.int8),
-        event_node=E["node"], event_transmitted=E["transmitted"].astype(bool), event_gamma=E["gamma"],
-        event_saturated=E["saturated"].astype(bool),
+        event_node=E["node"], event_transmitted=E["transmitted"].astype(bool, copy=False), event_gamma=E["gamma"],
+        event_saturated=E["saturated"].astype(bool, copy=False),
         meta=meta,
     )
     # what a plain "success" hides (an inert ETM, saturations, a lost loop); the same for both engines
     # because it reads only the event log, the stored points and the model
-    meta["warnings"] = diagnose(model, res)
+    meta["warnings"] = diagnose(model, res, raw.get("counts"))
     return res

@@ -10,6 +10,7 @@ the array conventions once:
 """
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -132,6 +133,9 @@ def _probe_key(s):
         return None
 
 
+_DOUBLE = struct.Struct("<d").pack      # a float's bits (np.float64(v).tobytes() took 3x as long)
+
+
 def params_key(params):
     """The values of ``params`` as a hashable key (numbers, numeric arrays by their bytes), or ``None``
     when one is of another kind."""
@@ -141,7 +145,7 @@ def params_key(params):
         return None
     for k, v in params.items():
         if isinstance(v, float):
-            items.append((k, float, np.float64(v).tobytes()))      # by its bits: -0.0 is not 0.0
+            items.append((k, float, _DOUBLE(v)))      # by its bits: -0.0 is not 0.0
         elif isinstance(v, (bool, int)):
             items.append((k, type(v), v))
         elif isinstance(v, np.ndarray) and v.dtype.kind in "biuf":

@@ -65,7 +65,10 @@ def register_flow(name: str, match: Callable, rhs: Callable, signals: Callable, 
     """Register a fused flow map for the models ``match(model)`` accepts (a name registered again is replaced).
 
     ``rhs`` and ``signals`` must be numba functions importable as ``module.name`` (so that the kernel that
-    calls them can be cached on disk).
+    calls them can be cached on disk). Their last argument, ``cin``, ends with
+    :data:`nqcs.kernels.fast.FLOW_MEMO` entries of their own, NaN at the start of a run: room to remember
+    values computed from arguments they see again (:func:`nqcs.kernels.fast.memo_sin`; the arms keep the
+    sines of ``u_f``'s argument and of the held angles there).
     """
     ft = FlowTwin(name, match, rhs, signals, pack)
     _FLOWS[:] = [f for f in _FLOWS if f.name != name] + [ft]

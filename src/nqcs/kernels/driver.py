@@ -3,11 +3,9 @@ Ctrl-C and progress), check its status and hand the arrays back to the front doo
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from .fast import _K_GAMMA, _K_NODE, _K_ORDER, _K_SIGNAL, EVENTS, ROWS, TABLES
+from .fast import _INFO_COUNTS, _K_GAMMA, _K_NODE, _K_ORDER, _K_SIGNAL, EVENTS, ROWS, TABLES
 
 __all__ = ["run"]
 
@@ -70,7 +68,8 @@ def run(model, t_final, x0, zhat0, schedules, *, method="rk4", max_step=1e-3, rt
     rows = {k: v[:n_rows] for k, v in R.items()}
     events = {k: v[:n_ev] for k, v in E.items()}
     return {"arrays": rows, "event_arrays": events, "status": int(status), "x_final": x,
-            "t_end": float(info[0]), "j_end": int(info[1]), "max_eta": float(info[3]), "mu_underflow": [None if math.isnan(u) else float(u) for u in underflow]}
+            "counts": info[_INFO_COUNTS:].reshape(N, 3).astype(np.int64),
+            "t_end": float(info[0]), "j_end": int(info[1]), "max_eta": float(info[3]), "mu_underflow": [None if u != u else u for u in underflow.tolist()]}
 
 
 def _buffers(model, cap, n_ev_max):
@@ -83,7 +82,7 @@ def _buffers(model, cap, n_ev_max):
              kind=np.empty(n_ev_max, np.int64), node=np.empty(n_ev_max, np.int64),
              transmitted=np.empty(n_ev_max, np.bool_), gamma=np.empty(n_ev_max), saturated=np.empty(n_ev_max, np.bool_))
     underflow = np.full(N, np.nan)
-    info = np.zeros(10)        # info[7]: set to 1 by the caller to cancel; info[8]: time reached; info[9]: a bad node
+    info = np.zeros(_INFO_COUNTS + 3 * N)        # its entries: nqcs.kernels.fast._INFO_COUNTS
     info[4], info[5], info[6] = 2 * model.n_y + 3 * model.n_u, model.n_y, model.n_u
     return R, E, underflow, info
 

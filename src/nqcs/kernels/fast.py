@@ -53,6 +53,18 @@ EVENTS = ("t", "j", "network", "kind", "node", "transmitted", "gamma", "saturate
 
 warnings.filterwarnings("ignore", category=NumbaExperimentalFeatureWarning)
 
+#: The last ``FLOW_MEMO`` entries of ``cin`` (the scratch vector the flow functions get) belong to a registered
+#: fused flow (:func:`nqcs.compile.registry.register_flow`), NaN at the start of every run: room to remember a
+#: value it computed (``sin`` of an argument it sees again, at RK4's two mid-point stages, or of a held value
+#: that has not changed), never read by the kernel. A flow keys each entry by its exact argument (:func:`memo_sin`).
+FLOW_MEMO = 16
+
+#: ``info``, the kernel's small float vector shared with the driver: [0] time reached, [1] jumps, [2] the
+#: network of an error, [3] max |eta|, [4]-[6] sizes (controller input, n_y, n_u), [7] cancel (set by the
+#: caller), [8] progress time, [9] a protocol's bad node; from ``_INFO_COUNTS`` on, per network ``i`` three
+#: counts of the event log: samples, transmissions and saturations (``[_INFO_COUNTS + 3 i + k]``)
+_INFO_COUNTS = 10
+
 _TINY = np.finfo(float).tiny
 _HUGE = np.finfo(float).max
 # what the kernel returns (the front door turns 1 into result.status, the others into errors)
@@ -275,6 +287,19 @@ def keep_alive(a):
 
 
 @njit(inline="always")
+def memo_sin(cin, k, arg):
+    """``sin(arg)``, remembered in ``cin[k]`` (the argument) and ``cin[k + 1]`` (its sine): computed again only
+    for another argument. Keyed by the argument's value and sign, so that ``-0.0`` and ``0.0`` (whose sines
+    differ in sign) are never mixed up; a NaN never matches. The same double as ``math.sin(arg)``."""
+    if cin[k] == arg and math.copysign(1.0, cin[k]) == math.copysign(1.0, arg):
+        return cin[k + 1]
+    v = math.sin(arg)
+    cin[k] = arg
+    cin[k + 1] = v
+    return v
+
+
+@njit(inline="always")
 def rk4(rhs, sig, P, mask, t0, t1, x, zhat, max_step, max_norm, k1, k2, k3, k4, xt, z, cin, nx):
     """RK4 in equal steps of at most ``max_step`` from ``t0`` to ``t1``; returns ``(t reached, ok)``.
     ``nx``: the state's length (a compile-time constant where the kernel knows it)."""
@@ -458,9 +483,11 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
     # then the scratch of the arguments of user pieces (z, e, mu, m and a protocol's errors of one network:
     # filled anew at each call, never allocated per event)
     work = (np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx), np.empty((7, nx)), np.empty(nx),
-            np.empty(nz), np.empty(int(info[4])), np.empty(nz), np.empty(nz), np.empty(mu.size), np.empty(nz),
-            np.empty(mu.size))
+            np.empty(nz), np.empty(int(info[4]) + FLOW_MEMO), np.empty(nz), np.empty(nz), np.empty(mu.size),
+            np.empty(nz), np.empty(mu.size))
     k1, k2, k3, k4, xt, K, xn, z, cin, zb, eb, mb, mmb, errb = borrowed(work)
+    for k in range(cin.size - FLOW_MEMO, cin.size):        # a fused flow's memo (FLOW_MEMO): empty at the start
+        cin[k] = math.nan
     x, zhat, mask = borrowed((x, zhat, mask))
     # the loop's own state, kept alive with `work` and used borrowed too
     own = (np.full(1, np.nan),         # hbox: the step carried across events (method 1)
@@ -716,6 +743,13 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
             fl_tx[i] = tx
             fl_sat[i] = sat
             E_gam[n_ev] = gamma
+            # the counts of the log (logged just below, on every path from here): the front door's
+            # diagnostics read them instead of the log (which has gone cold in the cache by now)
+            info[_INFO_COUNTS + 3 * i] += 1.0
+            if tx:
+                info[_INFO_COUNTS + 3 * i + 1] += 1.0
+            if sat:
+                info[_INFO_COUNTS + 3 * i + 2] += 1.0
         else:
             # ---- G_2i: held values, zoom update (eq 8), M_2i, b_i = 0 ------------------------
             node = fl_node[i]

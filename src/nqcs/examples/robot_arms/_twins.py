@@ -11,6 +11,8 @@ import math
 import numpy as np
 from numba import njit
 
+from ...kernels.fast import FLOW_MEMO, memo_sin
+
 @njit(cache=True)
 def arms_dynamics(t, x, u, p):
     a, b, c = p[0], p[1], p[2]
@@ -66,14 +68,17 @@ def arms_signals(t, x, zhat, mask, P, z, cin):
     for k in range(4):
         z[k] = x[k]
         z[4 + k] = x[4 + k]
-    v = ff[0] * math.sin(ff[1] * t)
+    m = cin.size - FLOW_MEMO                          # the memo (nqcs.kernels.fast.FLOW_MEMO): 10 of its entries
+    v = ff[0] * memo_sin(cin, m, ff[1] * t)           # u_f: two arrivals at one instant share it
     z[8] = v
     z[9] = v
     for k in range(8):
         cin[k] = zhat[k] if mask[k] else z[k]
     for i in range(2):
+        # the held angles change at an arrival of their own network only: their sines are remembered
         p1, p2, r1, r2 = cin[2 * i], cin[2 * i + 1], cin[4 + 2 * i], cin[4 + 2 * i + 1]
-        z[10 + i] = (a[i] * (math.sin(p1) - math.sin(r1)) - (p1 - r1) - (p2 - r2)) / c[i]
+        z[10 + i] = (a[i] * (memo_sin(cin, m + 2 + 4 * i, p1) - memo_sin(cin, m + 4 + 4 * i, r1)) - (p1 - r1)
+                     - (p2 - r2)) / c[i]
 
 
 @njit(cache=True, inline="always")
@@ -85,7 +90,7 @@ def arms_rhs(t, x, zhat, mask, P, dx, z, cin):
     the call that would otherwise slow it down five-fold).
     """
     a, b, c, ff = P[0], P[1], P[2], P[3]
-    v = ff[0] * math.sin(ff[1] * t)
+    v = ff[0] * memo_sin(cin, cin.size - FLOW_MEMO, ff[1] * t)      # RK4's two mid-point stages share it
     u0 = zhat[10] + (zhat[8] if mask[8] else v)
     u1 = zhat[11] + (zhat[9] if mask[9] else v)
     _arms_f(a, b, c, x, 0, u0, u1, dx, 0)
