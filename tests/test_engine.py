@@ -51,6 +51,38 @@ def test_same_seed_same_run_and_different_seed_differs():
     assert r1 == r2 and not np.array_equal(r1.event_t, r3.event_t)
 
 
+def test_a_run_without_a_seed_records_the_entropy_that_redoes_it():
+    # seed=None draws fresh OS entropy (from a pool, simulate.fresh_entropy) and records it: the recorded value
+    # as the seed gives the same run, as numpy's SeedSequence(None) and SeedSequence(entropy) do; two unseeded
+    # runs differ; a SeedSequence of the caller's is spawned from at every run (numpy's rule)
+    sysm = linear_loop(T=0.05, Delta=0.02, eps=0.01, timing="uniform")
+    kw = dict(xp0=[1.0, 0.0], xr0=[0.0, 0.0])
+    a, b = nqcs.simulate(sysm, 1.0, **kw), nqcs.simulate(sysm, 1.0, **kw)
+    assert a.meta["seed_entropy"] != b.meta["seed_entropy"] and not np.array_equal(a.event_t, b.event_t)
+    again = nqcs.simulate(sysm, 1.0, seed=int(a.meta["seed_entropy"]), **kw)
+    assert np.array_equal(again.event_t, a.event_t) and np.array_equal(again.x_p, a.x_p)
+    ss = np.random.SeedSequence(5)
+    first, second = nqcs.simulate(sysm, 1.0, seed=ss, **kw), nqcs.simulate(sysm, 1.0, seed=ss, **kw)
+    assert ss.n_children_spawned == 2 and not np.array_equal(first.event_t, second.event_t)
+    const = linear_loop(T=0.05, Delta=0.02)                  # draws nothing: spawned from all the same
+    nqcs.simulate(const, 0.2, seed=ss, **kw)
+    assert ss.n_children_spawned == 3
+
+
+def test_a_forked_child_never_reuses_its_parents_entropy():
+    import multiprocessing as mp
+
+    from nqcs.simulate import fresh_entropy
+
+    if "fork" not in mp.get_all_start_methods():
+        pytest.skip("no fork here")
+    fresh_entropy()                                       # the pool is filled in the parent
+    ctx = mp.get_context("fork")
+    with ctx.Pool(1) as pool:
+        child = pool.apply(fresh_entropy)
+    assert child != fresh_entropy()
+
+
 @pytest.mark.parametrize("protocol", ["round-robin", "try-once-discard"])
 def test_rk4_and_dop853_agree_with_identical_decisions_on_the_arms(protocol):
     """The robot arms, quantized, event-triggered (with skips): RK4 vs solve_ivp(DOP853, rtol=1e-10)."""
