@@ -297,23 +297,45 @@ def main(argv=None):
         log(f"user-function model (pendulum): first process on a fresh cache {times_u[0]:.2f} s (nqcs's shared "
             f"kernel included), second {times_u[1]:.2f} s, an edited model {times_u[2]:.2f} s")
 
-    # fast_s and handwritten_numba_s alternate, run by run, so that their ratio (a goal) compares the two under
-    # the same load (measured one after the other, a burst of load lands on one of them)
-    fast_run = lambda: nqcs.simulate(sysm, 23.0, engine="fast", store="events", **kw)  # noqa: E731
-    fast_run(), bl.numba_loop(23.0)
-    ts_f, ts_h = [], []
+    # the ratio goals' cases alternate, run by run, one of each per round (fast_s, handwritten_numba_s, the user
+    # pieces' and RK45's): measured one after the other, a burst of load on this shared machine landed on some
+    # keys and not on others, and made their ratios (the goals) meaningless; the keys are the medians, and
+    # raw["paired_ratios"] the medians of each round's own ratios
+    from benchmarks import user_arms as ua
+
+    user_w_sys, all_user_sys = ua.with_user_w(sysm), ua.all_user(sysm)
+    loop_w_sys = ua.with_user_w(sysm, ua.norm_w_loops)
+    rk_kw = dict(xp0=ra.XP0, xr0=ra.XR0, method="rk45", rtol=1e-6, atol=1e-9)
+    cases = {
+        "fast_s": lambda: nqcs.simulate(sysm, 23.0, engine="fast", store="events", **kw),
+        "handwritten_numba_s": lambda: bl.numba_loop(23.0),
+        "user_w_s": lambda: nqcs.simulate(user_w_sys, 23.0, engine="fast", store="events", **kw),
+        "user_w_loops_s": lambda: nqcs.simulate(loop_w_sys, 23.0, engine="fast", store="events", **kw),
+        "generic_user_s": lambda: nqcs.simulate(all_user_sys, 23.0, engine="fast", store="events", **kw),
+        "rk45_s": lambda: nqcs.simulate(sysm, 23.0, engine="fast", store="events", **rk_kw),
+    }
+    for fn in cases.values():                     # compile (or load) each kernel first
+        fn()
+    ts = {k: [] for k in cases}
     for _ in range(max(reps, 5) * 3):
-        for fn, ts in ((fast_run, ts_f), (lambda: bl.numba_loop(23.0), ts_h)):
+        for k, fn in cases.items():
             t0 = time.perf_counter()
             fn()
-            ts.append(time.perf_counter() - t0)
-    res["fast_s"], raw["fast_s"] = statistics.median(ts_f), ts_f
-    res["handwritten_numba_s"], raw["handwritten_numba_s"] = statistics.median(ts_h), ts_h
+            ts[k].append(time.perf_counter() - t0)
+    for k, v in ts.items():
+        res[k], raw[k] = statistics.median(v), v
+    pairs = {"fast_over_handwritten": ("fast_s", "handwritten_numba_s"), "user_w_over_fast": ("user_w_s", "fast_s"),
+             "generic_user_over_handwritten": ("generic_user_s", "handwritten_numba_s"),
+             "rk45_over_fast": ("rk45_s", "fast_s")}
+    raw["paired_ratios"] = {name: statistics.median(a / b for a, b in zip(ts[num], ts[den]))
+                            for name, (num, den) in pairs.items()}
     res["fast_full_store_s"], raw["fast_full_store_s"] = median_time(
         lambda: nqcs.simulate(sysm, 23.0, engine="fast", **kw), max(reps, 5) * 3)
     log(f"fast engine: {res['fast_s'] * 1e3:.2f} ms (event log only), {res['fast_full_store_s'] * 1e3:.2f} ms "
         "(full trajectory)")
     log(f"hand-written numba loop: {res['handwritten_numba_s'] * 1e3:.2f} ms")
+    log("paired ratios (median of each round's own ratio): "
+        + ", ".join(f"{k} {v:.3f}" for k, v in raw["paired_ratios"].items()))
     res["reference_s"], raw["reference_s"] = median_time(
         lambda: nqcs.simulate(sysm, 23.0, engine="reference", **kw), reps)
     log(f"reference engine: {res['reference_s']:.2f} s")
@@ -338,17 +360,7 @@ def main(argv=None):
     log(f"fast engine, one RK4 step per flow (max_step 1e-2): {res['fast_coarse_s'] * 1e3:.2f} ms; final-state "
         f"errors against DOP853 rtol 1e-12: {res['final_state_error']}")
 
-    # issue 12: user pieces through the public API, and error-controlled steps
-    from benchmarks import user_arms as ua
-
-    user_w_sys, all_user_sys = ua.with_user_w(sysm), ua.all_user(sysm)
-    res["user_w_s"], raw["user_w_s"] = median_time(
-        lambda: nqcs.simulate(user_w_sys, 23.0, engine="fast", store="events", **kw), max(reps, 5) * 3)
-    loop_w_sys = ua.with_user_w(sysm, ua.norm_w_loops)
-    res["user_w_loops_s"], raw["user_w_loops_s"] = median_time(
-        lambda: nqcs.simulate(loop_w_sys, 23.0, engine="fast", store="events", **kw), max(reps, 5) * 3)
-    res["generic_user_s"], raw["generic_user_s"] = median_time(
-        lambda: nqcs.simulate(all_user_sys, 23.0, engine="fast", store="events", **kw), max(reps, 5))
+    # issue 12: user pieces through the public API, and error-controlled steps (timed above, alternating)
     same = [nqcs.simulate(m_, 23.0, engine="fast", store="events", **kw)
             for m_ in (user_w_sys, all_user_sys, loop_w_sys)]
     res["user_pieces_same_events"] = [bool(np.array_equal(r_.event_transmitted, fine.event_transmitted))
@@ -356,9 +368,6 @@ def main(argv=None):
     log(f"user W: {res['user_w_s'] * 1e3:.2f} ms (written with loops: {res['user_w_loops_s'] * 1e3:.2f} ms); "
         f"every piece a user function: {res['generic_user_s'] * 1e3:.2f} ms "
         f"(same transmissions as the built-in case: {res['user_pieces_same_events']})")
-    rk_kw = dict(xp0=ra.XP0, xr0=ra.XR0, method="rk45", rtol=1e-6, atol=1e-9)
-    res["rk45_s"], raw["rk45_s"] = median_time(
-        lambda: nqcs.simulate(sysm, 23.0, engine="fast", store="events", **rk_kw), max(reps, 5) * 3)
     res["final_state_error"]["fast (RK45, rtol 1e-6, atol 1e-9)"] = err(
         nqcs.simulate(sysm, 23.0, engine="fast", store="events", **rk_kw))
     log(f"RK45 (rtol 1e-6): {res['rk45_s'] * 1e3:.2f} ms, final-state error "

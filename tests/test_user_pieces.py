@@ -210,3 +210,31 @@ def test_a_quantizer_of_the_wrong_shape_names_itself_in_both_engines():
     with pytest.warns(nqcs.FallbackWarning, match="quantize must return an array of the input's shape"):
         with pytest.raises(ValueError, match=r"quantizer ShortQuantizer: quantize returned shape \(1,\)"):
             nqcs.simulate(sysm, 0.5, **KW)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(["both", "plant-only", "reference-only"]),
+       st.lists(st.one_of(st.floats(-5, 5), st.sampled_from([0.0, -0.0])), min_size=4, max_size=4))
+def test_compiled_e_eta_is_the_layouts_e_eta_bit_for_bit(ends, values):
+    # nqcs.e_eta (compiled for the kernels) against NetworkLayout.e_eta (the reference engine's), sign of zero
+    # included, on a network with both ends of an output, its plant end only, or its reference end only
+    import struct
+
+    from numba import njit
+
+    from nqcs.compile.layout import pack_layout
+
+    sig = {"both": ["yp[0]", "yr[0]", "yp[1]", "yr[1]"], "plant-only": ["yp[0]", "yp[1]", "uc[0]", "yr[1]"],
+           "reference-only": ["yr[0]", "yr[1]", "yp[1]", "uc[0]"]}[ends]
+    plant = nqcs.System.linear([[0.0, 1.0], [-2.0, -1.0]], [[0.0], [1.0]], np.eye(2))
+    net = nqcs.Network("bus", [nqcs.Node("a", sig[:2]), nqcs.Node("b", sig[2:])], T=0.05, Delta=0.01)
+    rest = [s for s in ["yp[0]", "yr[0]", "yp[1]", "yr[1]", "uc[0]"] if s not in sig]
+    nets = [net] + ([nqcs.Network("rest", [nqcs.Node("r", rest)], T=0.05, Delta=0.01)] if rest else [])
+    sysm = nqcs.NetworkedSystem(plant=plant, controller=nqcs.System.static_gain([[-1.0, -1.0, 1.0, 1.0]]),
+                                networks=nets)
+    lay = sysm.layouts[0]
+    e = np.array(values)
+    got = njit(lambda e_, l_: nqcs.e_eta(e_, l_))(e, pack_layout(lay))
+    want = lay.e_eta(e)
+    bits = struct.Struct("<d").pack
+    assert [bits(v) for v in got] == [bits(v) for v in want], (got, want)
