@@ -242,3 +242,19 @@ def test_keyword_defaults_are_hashed():
     before = _code_digest([f])
     f.__kwdefaults__["k"] = 5.0
     assert _code_digest([f]) != before
+
+
+def test_a_recorded_trace_edited_in_place_is_checked_against_the_memory_again():
+    # a small run's memory check is kept with the model, but not for a trace: its intervals can be edited in
+    # place, and the estimate with them (a trace of 1e-9 s intervals over 1e4 s would need terabytes)
+    from nqcs.errors import TooLargeError
+
+    tr = nqcs.Trace([0.05] * 4, [0.01] * 4, repeat=True)
+    sysm = linear_loop(T=0.05, Delta=0.01, eps=0.01, timing=tr)
+    nqcs.simulate(sysm, 10.0, engine="fast", store="events", **KW)
+    nqcs.simulate(sysm, 10.0, engine="fast", store="events", **KW)          # kept: the same model
+    tr.intervals[:] = 1e-9
+    with pytest.raises(TooLargeError):
+        nqcs.simulate(sysm, 1e4, engine="fast", store="events", **KW)
+    with pytest.raises(TooLargeError):
+        nqcs.simulate(sysm, 10.0, engine="fast", store="events", **KW)

@@ -242,14 +242,16 @@ def _reused(system):
         # a copy (atomic under the GIL), so that runs in several threads never share a dict
         return got[1], {k: v for k, v in got[2].copy().items()
                         if k[0] == "engine" or (k[0] == "schedule" and got[3][k[1]])
-                        or (k[0] == "memory" and v == "small")}, got[2]
+                        or (k[0] == "memory" and v == "small" and got[4])}, got[2]
     model = compile_model(system)
     memo: dict = {}
     if fp is not None:
-        from .timing import Constant
+        from .timing import Constant, Trace
 
         const = tuple(type(net.timing) is Constant for net in system.networks)
-        system.__dict__["_nqcs_reused"] = (fp, model, memo, const)
+        # a recorded trace's intervals can be edited in place, and its memory estimate with them: not kept
+        no_trace = not any(isinstance(net.timing, Trace) for net in system.networks)
+        system.__dict__["_nqcs_reused"] = (fp, model, memo, const, no_trace)
         return model, memo, memo
     return model, memo, None
 
