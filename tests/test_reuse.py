@@ -258,3 +258,80 @@ def test_a_recorded_trace_edited_in_place_is_checked_against_the_memory_again():
         nqcs.simulate(sysm, 1e4, engine="fast", store="events", **KW)
     with pytest.raises(TooLargeError):
         nqcs.simulate(sysm, 10.0, engine="fast", store="events", **KW)
+
+
+def test_a_function_of_a_script_is_never_run_from_numbas_stale_disk_cache(tmp_path):
+    # found by an adversarial check: a function in __main__ reading a global was injected into the per-process
+    # kernel as the twin nqcs had tried it with, which numba's disk cache loaded with the global it had frozen in
+    # an earlier process (numba checks the file and the bytecode, not the globals)
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "user_script.py"
+    script.write_text(
+        "import os, numpy as np, nqcs\n"
+        "K = float(os.environ['KK'])\n"
+        "def dyn(t, x, u, p):\n    return np.array([x[1], -K * x[0] - x[1] + u[0]])\n"
+        "def out(t, x, u, p):\n    return np.array([x[0], x[1]])\n"
+        "plant = nqcs.System(2, 1, 2, dynamics=dyn, output=out, name='plant')\n"
+        "nodes = [nqcs.Node('y1', ['yp[0]', 'yr[0]']), nqcs.Node('y2', ['yp[1]', 'yr[1]']), nqcs.Node('u', ['uc[0]'])]\n"
+        "s = nqcs.NetworkedSystem(plant=plant, controller=nqcs.System.static_gain([[-1.0, -1.0, 1.0, 1.0]]),\n"
+        "                         networks=[nqcs.Network('net', nodes, T=0.05, Delta=0.01)])\n"
+        "kw = dict(xp0=[1.0, -0.5], xr0=[0.0, 0.0])\n"
+        "f = nqcs.simulate(s, 0.5, engine='fast', **kw).x_p[-1]\n"
+        "r = nqcs.simulate(s, 0.5, engine='reference', **kw).x_p[-1]\n"
+        "print(float(np.max(np.abs(f - r))))\n")
+    env = dict(os.environ, NQCS_CACHE_DIR=str(tmp_path / "nqcs"), NUMBA_CACHE_DIR=str(tmp_path / "numba"),
+               NQCS_COMPILE_HELPER="0", PYTHONWARNINGS="ignore")
+    for kk in ("2.0", "5.0"):
+        p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=dict(env, KK=kk),
+                           check=True, cwd=tmp_path)
+        assert float(p.stdout.split()[-1]) < 1e-9, (kk, p.stdout, p.stderr[-2000:])
+
+
+def test_numpy_scalars_functions_in_tuples_enum_classes_and_deep_chains_change_the_digest():
+    import enum
+
+    from nqcs.kernels.generated import _code_digest
+
+    def h2(x):
+        return 2.0 * x
+
+    def h3(x):
+        return 3.0 * x
+
+    class E(enum.IntEnum):
+        A = 2
+
+    g = {"np": np, "K32": np.float32(2.0), "KI": np.int64(2), "H": (h2,), "E": E}
+    exec("def f(t, x, u, p):\n    return H[0](x) * K32 * KI * E.A\n", g)   # noqa: S102 - a test's own text
+    seen = {_code_digest([g["f"]])}
+    for name, new in (("K32", np.float32(5.0)), ("KI", np.int64(5)), ("H", (h3,))):
+        g[name] = new
+        seen.add(_code_digest([g["f"]]))
+    E2 = enum.IntEnum("E", {"A": 5})
+    E2.__qualname__ = E.__qualname__
+    g["E"] = E2
+    seen.add(_code_digest([g["f"]]))
+    assert len(seen) == 5
+    # a call chain deeper than the walk follows gets a digest that never matches (nothing is reused)
+    chain = {"np": np}
+    exec("def c0(x):\n    return x\n", chain)                            # noqa: S102
+    for k in range(1, 260):
+        exec(f"def c{k}(x):\n    return c{k - 1}(x)\n", chain)           # noqa: S102
+    assert _code_digest([chain["c259"]]) != _code_digest([chain["c259"]])
+
+
+def test_a_run_given_a_seedsequence_is_redone_from_its_meta_after_the_first():
+    sysm = linear_loop(T=0.05, Delta=0.02, eps=0.01, timing="uniform")
+    ss = np.random.SeedSequence(5)
+    a = nqcs.simulate(sysm, 1.0, seed=ss, **KW)
+    b = nqcs.simulate(sysm, 1.0, seed=ss, **KW)
+    for r in (a, b):
+        m = r.meta
+        again = nqcs.simulate(sysm, 1.0, seed=np.random.SeedSequence(
+            int(m["seed_entropy"]), spawn_key=tuple(m["seed_spawn_key"]),
+            n_children_spawned=m["seed_children_offset"]), **KW)
+        assert np.array_equal(again.event_t, r.event_t) and np.array_equal(again.x_p, r.x_p)
+    assert not np.array_equal(a.event_t, b.event_t) and b.meta["seed_children_offset"] == 1

@@ -164,6 +164,10 @@ def simulate(system: NetworkedSystem, t_final: float, *, xp0, xr0, xc0=None, zha
         Seeds the random timing laws; one child ``SeedSequence`` per network
         (``SeedSequence.spawn``). ``None`` draws fresh entropy, which is
         recorded in ``result.meta["seed_entropy"]`` so the run can be redone.
+        A ``SeedSequence`` is spawned from at every run (numpy's rule: its
+        next run gets other children); the run is redone with
+        ``SeedSequence(int(meta["seed_entropy"]), spawn_key=meta["seed_spawn_key"],
+        n_children_spawned=meta["seed_children_offset"])``.
     method : {"rk4", "rk45", "dop853"}
         Flow integrator, every flow ending exactly at the next event time:
         ``"rk4"`` fixed-step classic Runge-Kutta, each flow split into equal
@@ -220,7 +224,7 @@ def simulate(system: NetworkedSystem, t_final: float, *, xp0, xr0, xc0=None, zha
         kept.update(new)
     return _build_result(model, raw, dict(
         t_final=t_final, method=method, max_step=max_step, rtol=rtol, atol=atol, max_norm=max_norm,
-        seed_entropy=str(ss[0]), seed_spawn_key=list(ss[1]), engine=used, store=store,
+        seed_entropy=str(ss[0]), seed_spawn_key=list(ss[1]), seed_children_offset=ss[2], engine=used, store=store,
         nqcs_version=_package_version()))
 
 
@@ -450,10 +454,12 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
     # law that draws nothing (kept in memo) needs none. A SeedSequence of the caller's is spawned from at
     # every run, as numpy's rule says (its next use gets other children); an int or None makes a local one
     if isinstance(seed, np.random.SeedSequence):
-        entropy, spawn_key = seed.entropy, tuple(seed.spawn_key)
+        # recorded with the run: the children it used are those of SeedSequence(entropy, spawn_key=spawn_key,
+        # n_children_spawned=offset), which meta gives back (seed_entropy, seed_spawn_key, seed_children_offset)
+        entropy, spawn_key, offset = seed.entropy, tuple(seed.spawn_key), int(seed.n_children_spawned)
         children = seed.spawn(len(model.nets))
     else:
-        entropy, spawn_key = (fresh_entropy() if seed is None else seed), ()
+        entropy, spawn_key, offset = (fresh_entropy() if seed is None else seed), (), 0
         children = None
     schedules = []
     for k_net, spec in enumerate(model.nets):
@@ -533,7 +539,7 @@ def _run(model, memo, t_final, *, xp0, xr0, xc0, zhat0, seed, method, max_step, 
         raw["counts"] = log_counts(ev["network"], ev["kind"], ev["transmitted"], ev["saturated"], len(model.nets))
         raw["engine_info"] = {"engine": "reference", "fallback_reason": reason, "kernel_compiled_now": False,
                               "compile_s": round(prep_s, 3)}
-    return raw, used, (entropy, spawn_key)
+    return raw, used, (entropy, spawn_key, offset)
 
 
 def fresh_entropy() -> int:

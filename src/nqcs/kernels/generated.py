@@ -163,9 +163,12 @@ def _code_digest(objs) -> str:
             else:
                 h.update(repr(c).encode())
 
-    def value(tag, v):
+    def value(tag, v, depth=0):
         if isinstance(v, (bool, int, float, complex, str, bytes, type(None))):
-            h.update(repr((tag, v)).encode())
+            h.update(repr((tag, type(v).__name__, v)).encode())
+        elif isinstance(v, np.generic):                    # a numpy scalar (np.float32(2.0), np.int64, np.bool_)
+            h.update(f"{tag} {v.dtype}".encode())
+            h.update(v.tobytes())
         elif isinstance(v, np.ndarray):
             h.update(f"{tag} {v.dtype} {v.shape}".encode())
             h.update(np.ascontiguousarray(v).tobytes())
@@ -173,13 +176,29 @@ def _code_digest(objs) -> str:
             # item by item: repr() shortens an array of over 1,000 entries to "...", hiding an edit inside it
             h.update(f"{tag} tuple {len(v)}".encode())
             for k, item in enumerate(v):
-                value(f"{tag}[{k}]", item)
+                if hasattr(getattr(item, "py_func", item), "__code__"):
+                    walk(item, depth + 1)                  # a function in a tuple global: numba calls it
+                else:
+                    value(f"{tag}[{k}]", item, depth)
+        elif isinstance(v, type) and v.__module__.split(".")[0] not in ("nqcs", "numba", "numpy", "builtins"):
+            # a class (an IntEnum, a class attribute read as C.K): numba freezes the values it reads
+            h.update(f"{tag} class {v.__qualname__}".encode())
+            members = getattr(v, "__members__", None)
+            if members is not None:                        # an Enum: its members' values
+                for name_, m in members.items():
+                    value(f"{tag}.{name_}", getattr(m, "value", m), depth)
+            for name_, a in sorted(vars(v).items()):
+                if not name_.startswith("__"):
+                    value(f"{tag}.{name_}", a, depth)
 
     def walk(obj, depth):
         py = getattr(obj, "py_func", obj)
         py = getattr(py, "__func__", py)                   # staticmethod, classmethod
         code = getattr(py, "__code__", None)
-        if code is None or id(py) in seen or depth > 30:
+        if code is None or id(py) in seen:
+            return
+        if depth > 200:                                    # deeper than this is not followed: a digest that
+            h.update(os.urandom(16))                       # never matches again (no stale cache, no reuse)
             return
         seen.add(id(py))
         mod = getattr(py, "__module__", None) or ""
@@ -554,7 +573,11 @@ class _Refs:
                 return
             why = why or why_
         self.why = self.why or why
-        obj = compiled if compiled is not None else python
+        # a plain function is injected as it is and compiled here, in this module: the twin nqcs tried it with
+        # (pack._twin_user) may come from numba's disk cache, which checks the function's file and bytecode but
+        # not the globals it froze (a global of a function in __main__ edited between two processes ran stale)
+        plain = python is not None and not hasattr(python, "py_func")
+        obj = python if plain else (compiled if compiled is not None else python)
         self.inject[f"_o_{name}"] = obj
         self.lines.append(f"{name} = _o_{name}" if hasattr(obj, "py_func") else f"{name} = njit(_o_{name})")
 
