@@ -335,3 +335,49 @@ def test_a_run_given_a_seedsequence_is_redone_from_its_meta_after_the_first():
             n_children_spawned=m["seed_children_offset"]), **KW)
         assert np.array_equal(again.event_t, r.event_t) and np.array_equal(again.x_p, r.x_p)
     assert not np.array_equal(a.event_t, b.event_t) and b.meta["seed_children_offset"] == 1
+
+
+def test_a_plain_enum_member_global_and_a_function_reached_again_change_the_digest():
+    # found by a second adversarial check: a plain Enum member (not an int) was skipped by the digest, and
+    # a function reached a second time under another name left no trace in it
+    import enum
+
+    from nqcs.kernels.generated import _code_digest
+
+    class Color(enum.Enum):
+        RED = 1.0
+        BLUE = 4.0
+
+    def fa(x):
+        return x
+
+    def fb(x):
+        return 2.0 * x
+
+    g = {"np": np, "Color": Color, "CM": Color.RED, "fa": fa, "fb": fb, "G1": fa}
+    exec("def f(t, x, u, p):\n    k = 1.0 if CM == Color.RED else 4.0\n"   # noqa: S102 - a test's own text
+         "    return fa(x) + fb(x) + G1(x) * k\n", g)
+    before = _code_digest([g["f"]])
+    g["CM"] = Color.BLUE
+    after_enum = _code_digest([g["f"]])
+    g["G1"] = fb
+    after_alias = _code_digest([g["f"]])
+    assert len({before, after_enum, after_alias}) == 3
+
+
+def test_a_plain_enum_member_global_is_never_served_stale_by_the_compiled_engine():
+    import enum
+
+    class Sh(enum.Enum):
+        LO = 2.0
+        HI = 5.0
+
+    g = {"np": np, "Sh": Sh, "S": Sh.LO}
+    exec("def dyn(t, x, u, p):\n    k = 2.0 if S == Sh.LO else 5.0\n"       # noqa: S102
+         "    return np.array([x[1], -k * x[0] - x[1] + u[0]])\n", g)
+    sysm = _plant_system(g["dyn"])                 # the same system, so the kept model is what is at stake
+    first = nqcs.simulate(sysm, 0.5, engine="fast", **KW)
+    g["S"] = Sh.HI
+    second = nqcs.simulate(sysm, 0.5, engine="fast", **KW)
+    assert not np.allclose(first.x_p[-1], second.x_p[-1])
+    assert_same(second, nqcs.simulate(sysm, 0.5, engine="reference", **KW))

@@ -27,6 +27,7 @@ same module is built in memory and compiled in this process only (the note says 
 """
 from __future__ import annotations
 
+import enum
 import hashlib
 import importlib
 import importlib.util
@@ -164,11 +165,16 @@ def _code_digest(objs) -> str:
                 h.update(repr(c).encode())
 
     def value(tag, v, depth=0):
-        if isinstance(v, (bool, int, float, complex, str, bytes, type(None))):
+        if isinstance(v, enum.Enum):                       # numba freezes a member's value (a plain Enum's too)
+            h.update(f"{tag} enum {type(v).__module__}.{type(v).__qualname__}.{v.name}".encode())
+            value(f"{tag}.value", v.value, depth)
+        elif isinstance(v, (bool, int, float, complex, str, bytes, type(None))):
             h.update(repr((tag, type(v).__name__, v)).encode())
         elif isinstance(v, np.generic):                    # a numpy scalar (np.float32(2.0), np.int64, np.bool_)
             h.update(f"{tag} {v.dtype}".encode())
             h.update(v.tobytes())
+        elif isinstance(v, np.dtype):
+            h.update(f"{tag} dtype {v.str}".encode())
         elif isinstance(v, np.ndarray):
             h.update(f"{tag} {v.dtype} {v.shape}".encode())
             h.update(np.ascontiguousarray(v).tobytes())
@@ -195,7 +201,10 @@ def _code_digest(objs) -> str:
         py = getattr(obj, "py_func", obj)
         py = getattr(py, "__func__", py)                   # staticmethod, classmethod
         code = getattr(py, "__code__", None)
-        if code is None or id(py) in seen:
+        if code is None:
+            return
+        if id(py) in seen:                                 # hashed already; where it is reached again counts too
+            h.update(f"again {getattr(py, '__module__', '')}.{getattr(py, '__qualname__', '')}".encode())
             return
         if depth > 200:                                    # deeper than this is not followed: a digest that
             h.update(os.urandom(16))                       # never matches again (no stale cache, no reuse)
