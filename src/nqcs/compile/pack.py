@@ -88,9 +88,8 @@ def _twin(fn, system, role, what, n_x, n_u, n_out):
     if tw is not None:                       # a registered twin (nqcs.compile.registry)
         return tw.compiled, tw.pack(system.params), False
     # a user function: compile it with numba, then call it once to check that it compiles and its shape
-    from .model import params_key
-
     from ..kernels.generated import _code_digest
+    from .model import params_key
 
     pk = params_key(system.params)
     # the digest of the function's code, closure cells and globals: numba freezes them when it compiles, so an

@@ -218,6 +218,7 @@ def _code_digest(objs) -> str:
         kw = py.__kwdefaults__ or {}
         for name in sorted(kw):
             value(f"{py.__qualname__}.kwdefaults.{name}", kw[name])
+        used = names(code)
         # a closure's cells: numba freezes their values when it compiles the function, as it does globals
         for name, cell in zip(code.co_freevars, py.__closure__ or ()):
             try:
@@ -225,20 +226,20 @@ def _code_digest(objs) -> str:
             except ValueError:                             # a cell not filled yet
                 h.update(f"{name} <empty cell>".encode())
                 continue
-            one(name, v, code, depth)
+            one(name, v, used, depth)
         g = getattr(py, "__globals__", {})
-        used = names(code)
         for name in used:
             if name in g:
-                one(name, g[name], code, depth, used)
+                one(name, g[name], used, depth)
 
-    def one(name, v, code, depth, used=None):
+    def one(tag, v, used, depth, on_path=frozenset()):
+        # a value the code reads: a module (its attributes the code names), a function (walked) or a value
         if isinstance(v, _t.ModuleType):
-            module(v, used if used is not None else names(code), depth, set())
+            module(v, used, depth, on_path)
         elif hasattr(getattr(v, "py_func", v), "__code__"):
             walk(v, depth + 1)
         else:
-            value(name, v)
+            value(tag, v)
 
     def module(v, used, depth, on_path):
         # the attributes of a module the code names (``helpers.K``), and those of a module reached through
@@ -248,15 +249,8 @@ def _code_digest(objs) -> str:
         on_path = on_path | {id(v)}
         d = vars(v)
         for attr in used:
-            if attr not in d:
-                continue
-            a = d[attr]
-            if isinstance(a, _t.ModuleType):
-                module(a, used, depth, on_path)
-            elif hasattr(getattr(a, "py_func", a), "__code__"):
-                walk(a, depth + 1)
-            else:
-                value(f"{v.__name__}.{attr}", a)
+            if attr in d:
+                one(f"{v.__name__}.{attr}", d[attr], used, depth, on_path)
 
     for o in objs:
         walk(o, 0)
