@@ -37,6 +37,8 @@ import types
 
 import numpy as np
 
+from . import syntax
+
 __all__ = ["inplace_source", "rebind", "OUT"]
 
 #: the name of the appended output parameter (a user function whose names start with ``_nqcs_`` is not rewritten)
@@ -90,8 +92,8 @@ def _parse(fn):
     # the whole file, as Python compiled it (a function compiled alone differs in its bytecode)
     try:
         with tokenize.open(code.co_filename) as fh:
-            tree = ast.parse(fh.read())
-        mod = compile(tree, code.co_filename, "exec", dont_inherit=True)
+            tree = syntax.parse(fh.read())
+        mod = syntax.compile_tree(tree, code.co_filename, "exec", dont_inherit=True)
     except (OSError, SyntaxError, ValueError, UnicodeDecodeError):
         return None
     defs = [st for st in tree.body if isinstance(st, ast.FunctionDef) and st.name == fn.__name__
@@ -189,7 +191,7 @@ def inplace_source(fn, name: str, sizes):
     used = {what[1] for what in plan.values() if what[0] == "buffer"}
     if len(used) > 1:
         return None          # two buffers returned on different paths: both cannot be out
-    line = lambda text: ast.parse(text).body[0]  # noqa: E731
+    line = lambda text: syntax.parse(text).body[0]  # noqa: E731
     done = []
 
     def ret(r):

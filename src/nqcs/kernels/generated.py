@@ -491,12 +491,11 @@ _BODY: list = []
 def _body():
     """``(parameters, body lines, the fast module's names it reads)`` of :func:`nqcs.kernels.fast._kernel_body`."""
     if not _BODY:
-        import ast
-
+        from ..compile import syntax
         from . import fast
 
         src = inspect.getsource(fast._kernel_body)
-        fn = ast.parse(src).body[0]
+        fn = syntax.parse(src).body[0]
         params = [a.arg for a in fn.args.args]
         assert tuple(params[:7]) == _HOOKS, params[:7]
         body = "\n".join(src.splitlines()[fn.body[1].lineno - 1:])          # after the docstring
