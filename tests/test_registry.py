@@ -89,7 +89,7 @@ def test_one_status_enum_serves_kernels_front_door_and_results():
     from nqcs.errors import STATUS_NAMES, Status
 
     assert (fast._K_OK, fast._K_DIVERGED, fast._K_ORDER, fast._K_SIGNAL, fast._K_GAMMA, fast._K_CANCEL,
-            fast._K_NODE) == tuple(
+            fast._K_NODE, fast._K_QUANT) == tuple(
         int(s) for s in Status)
     assert STATUS_NAMES == {0: "success", 1: "diverged"}
     assert nqcs.STATUS_DIVERGED is Status.DIVERGED and Status.NONFINITE_GAMMA.label == "nonfinite-gamma"

@@ -203,6 +203,23 @@ def test_a_quantizer_returning_nan_is_an_error_in_both_engines(engine):
         nqcs.simulate(sysm, 2.0, engine=engine, xp0=[-1.0, 0.5], xr0=[0.0, 0.0])
 
 
+def test_a_quantizer_whose_length_changes_during_a_compiled_run_is_an_error():
+    """The kernel returns Status.QUANTIZER_FAULT (no exception leaves it); the front door names the quantizer."""
+    sysm = linear_loop(quantizer=U.LateShortQuantizer(), zoom=nqcs.Zoom(mu0=1.0))
+    with pytest.raises(ValueError, match=r"quantizer LateShortQuantizer: quantize returned an array of another "
+                                         r"length than its input during the run"):
+        nqcs.simulate(sysm, 2.0, engine="fast", xp0=[-1.0, 0.5], xr0=[0.0, 0.0])
+    with pytest.raises(ValueError, match=r"quantizer LateShortQuantizer: quantize returned shape"):
+        nqcs.simulate(sysm, 2.0, engine="reference", xp0=[-1.0, 0.5], xr0=[0.0, 0.0])
+
+
+def test_the_kernel_codes_of_a_quantizers_fault_are_statuses():
+    from nqcs.kernels import fast
+
+    assert fast._K_QUANT == int(nqcs.Status.QUANTIZER_FAULT) and not nqcs.Status.QUANTIZER_FAULT.ends_run
+    assert len({fast._Q_SHAPE, fast._Q_NAN, 0, 1}) == 4
+
+
 def test_a_quantizer_of_the_wrong_shape_names_itself_in_both_engines():
     sysm = linear_loop(quantizer=U.ShortQuantizer(), zoom=nqcs.Zoom(mu0=1.0))
     with pytest.raises(ValueError, match=r"quantizer ShortQuantizer: quantize returned shape \(1,\)"):

@@ -141,3 +141,16 @@ class ShortQuantizer(Quantizer):
 
     def constants(self, dim):
         return math.inf, 0.1, 0.0
+
+
+@dataclass(frozen=True)
+class LateShortQuantizer(Quantizer):
+    """The input's length at the trial points, one entry short once the first entry is below -0.3 (a user's bug
+    that only a run finds)."""
+
+    def quantize(self, z):
+        out = np.round(z * 10.0) / 10.0
+        return out[:-1].copy() if z[0] < -0.3 else out
+
+    def constants(self, dim):
+        return math.inf, 0.05 * math.sqrt(dim), 0.0

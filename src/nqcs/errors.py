@@ -41,6 +41,7 @@ class Status(IntEnum):
     NONFINITE_GAMMA = 4    #: the trigger's Gamma_i was not finite
     CANCELLED = 5          #: stopped by Ctrl-C (the worker thread's cancel flag)
     INVALID_NODE = 6       #: a user protocol chose a node outside 0 .. ell_i - 1
+    QUANTIZER_FAULT = 7    #: a user quantizer returned another length than its input, or NaN for a finite one
 
     @property
     def label(self) -> str:

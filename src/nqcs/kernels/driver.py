@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fast import _INFO_COUNTS, _K_GAMMA, _K_NODE, _K_ORDER, _K_SIGNAL, EVENTS, ROWS, TABLES
+from .fast import _INFO_COUNTS, _K_GAMMA, _K_NODE, _K_ORDER, _K_QUANT, _K_SIGNAL, _Q_NAN, EVENTS, ROWS, TABLES
 
 __all__ = ["run"]
 
@@ -60,6 +60,8 @@ def run(model, t_final, x0, zhat0, schedules, *, method="rk4", max_step=1e-3, rt
 
         net = model.nets[int(info[2])].network
         raise ValueError(invalid_node_message(net.protocol, int(info[9]), len(net.nodes)))
+    if status == _K_QUANT:
+        raise ValueError(_shape_message(model, "quantizer-nan" if int(info[9]) == _Q_NAN else "quantizer"))
     if status in (_K_SIGNAL, _K_GAMMA):
         from ..compile.evaluate import nonfinite_message
 

@@ -26,6 +26,10 @@ and the front door then falls back to the reference engine with a warning).
 
 Compiled code is cached on disk (``cache=True``; kernels for user functions in
 nqcs's cache folder, :mod:`nqcs.kernels.generated`).
+
+This module holds the loop (:func:`_kernel_body`, as source) and its tables; the pieces it calls live in
+:mod:`~nqcs.kernels.steps` (RK4, Dormand-Prince), :mod:`~nqcs.kernels.flows` (the flows of a model of
+callables) and :mod:`~nqcs.kernels.hooks` (no-op hooks, quantizers, the stored row).
 """
 from __future__ import annotations
 
@@ -33,12 +37,16 @@ import math
 import warnings
 
 import numpy as np
-from numba import njit
 from numba.core.errors import NumbaExperimentalFeatureWarning
 
 from ..errors import Status
-from . import _nbfuncs as nbf
 from ._borrow import borrowed
+# the pieces the kernel body calls, each in its module (the names stay readable here: the generated kernel
+# modules import what the body reads from this module, and user code reads fast.memo_sin)
+from .flows import keep_alive, memo_sin, rhs_with, sig_with  # noqa: F401
+from .hooks import (_Q_NAN, _Q_SHAPE, _TINY, _quantize, _quantize_user, _store, as_f64, no_gamma,  # noqa: F401
+                    no_phi, no_quant, no_select, no_w)
+from .steps import rk4, rk45  # noqa: F401
 
 __all__ = ["rhs_with", "sig_with", "TABLES", "ROWS", "EVENTS"]
 
@@ -61,382 +69,16 @@ FLOW_MEMO = 16
 
 #: ``info``, the kernel's small float vector shared with the driver: [0] time reached, [1] jumps, [2] the
 #: network of an error, [3] max |eta|, [4]-[6] sizes (controller input, n_y, n_u), [7] cancel (set by the
-#: caller), [8] progress time, [9] a protocol's bad node; from ``_INFO_COUNTS`` on, per network ``i`` three
-#: counts of the event log: samples, transmissions and saturations (``[_INFO_COUNTS + 3 i + k]``)
+#: caller), [8] progress time, [9] a protocol's bad node or a quantizer's fault (``_Q_SHAPE``, ``_Q_NAN``);
+#: from ``_INFO_COUNTS`` on, per network ``i`` three counts of the event log: samples, transmissions and
+#: saturations (``[_INFO_COUNTS + 3 i + k]``)
 _INFO_COUNTS = 10
 
-_TINY = np.finfo(float).tiny
-_HUGE = np.finfo(float).max
 # what the kernel returns (the front door turns 1 into result.status, the others into errors)
 # the kernel's return codes: nqcs.errors.Status, as plain integers for numba
-_K_OK, _K_DIVERGED, _K_ORDER, _K_SIGNAL, _K_GAMMA, _K_CANCEL, _K_NODE = (
+_K_OK, _K_DIVERGED, _K_ORDER, _K_SIGNAL, _K_GAMMA, _K_CANCEL, _K_NODE, _K_QUANT = (
     int(Status.SUCCESS), int(Status.DIVERGED), int(Status.EVENT_ORDER), int(Status.NONFINITE_SIGNAL),
-    int(Status.NONFINITE_GAMMA), int(Status.CANCELLED), int(Status.INVALID_NODE))
-
-
-# -- the no-op hooks of kernels without user pieces ------------------------------------------------------------
-# (cached: an index entry typed on a user piece's fields names its class, which nqcs.compile.pieces rebuilds by name)
-@njit(cache=True)
-def no_w(i, e, mu, m, kappa, HP):
-    return 0.0
-
-
-@njit(cache=True)
-def no_phi(i, z, HP):
-    return 0.0
-
-
-@njit(cache=True)
-def no_gamma(i, z, e, mu, m, kappa, HP):
-    return 0.0
-
-
-@njit(cache=True)
-def no_select(i, S, kappa, errs, HP):
-    return 0
-
-
-@njit(cache=True)
-def no_quant(nd, v, HP):
-    return v
-
-
-@njit(cache=True)
-def as_f64(a):
-    """A user quantizer's answer as a new float64 array (ints and views welcome)."""
-    out = np.empty(a.size)
-    for k in range(a.size):
-        out[k] = a[k]
-    return out
-
-
-@njit(cache=True, inline="always")
-def _bad(x, max_norm):
-    m = 0.0
-    for k in range(x.size):
-        v = x[k]
-        if not math.isfinite(v):
-            return True
-        if abs(v) > m:
-            m = abs(v)
-    return m > max_norm
-
-
-@njit(cache=True)
-def _quantize(kind, n_err, rng_m, mu, z, lo, hi, out):
-    """``mu qbar(z / mu)`` of z[lo:hi] into out[lo:hi]; returns saturation (eq 6, Assumption 4)."""
-    d = hi - lo
-    if kind == 0 or mu < _TINY:         # no quantizer, or mu underflowed: z passes unchanged, no saturation
-        for k in range(lo, hi):
-            out[k] = z[k]
-        return False
-    s2 = 0.0
-    for k in range(lo, hi):
-        s2 += z[k] * z[k]
-    sat = math.sqrt(s2) > rng_m * mu
-    finite = True
-    for k in range(lo, hi):
-        if not math.isfinite(z[k] / mu):
-            finite = False
-    if not finite:
-        for k in range(lo, hi):
-            out[k] = z[k]
-        return sat
-    step = 2.0 * n_err / math.sqrt(d)
-    levels = np.ceil(rng_m / step) if math.isfinite(rng_m) else 0.0  # float: z / mu may exceed int64
-    for k in range(lo, hi):
-        v = z[k] / mu
-        q = np.ceil(abs(v) / step - 0.5)
-        q = q if v > 0 else (-q if v < 0 else 0.0)
-        if math.isfinite(rng_m):
-            q = min(max(q, -levels), levels)
-        out[k] = mu * (q * step) if math.isfinite(q) else z[k]   # beyond the float range: step negligible
-    return sat
-
-
-@njit(inline="always")
-def _quantize_user(hq, nd, rng_m, mu, z, lo, hi, out, HP):
-    """``mu qbar(z / mu)`` with a user quantizer (``hq``), the rules of :func:`nqcs.quantizers.zoom_quantize`."""
-    if mu < _TINY:
-        for k in range(lo, hi):
-            out[k] = z[k]
-        return False
-    s2 = 0.0
-    for k in range(lo, hi):
-        s2 += z[k] * z[k]
-    sat = math.sqrt(s2) > rng_m * mu
-    v = np.empty(hi - lo)
-    finite = True
-    for k in range(lo, hi):
-        v[k - lo] = z[k] / mu
-        if not math.isfinite(v[k - lo]):
-            finite = False
-    if not finite:
-        for k in range(lo, hi):
-            out[k] = z[k]
-        return sat
-    q = hq(nd, v, HP)
-    if q.size != hi - lo:
-        raise ValueError("nqcs-shape: quantizer")
-    for k in range(lo, hi):
-        if math.isnan(q[k - lo]):
-            raise ValueError("nqcs-shape: quantizer-nan")
-        o = mu * q[k - lo]
-        out[k] = o if math.isfinite(o) else z[k]
-    return sat
-
-
-@njit(cache=True)
-def _store(i_row, t, j, x, zhat, z, mask, mu, taus, kap, bb, m_all, R_t, R_j, R_x, R_zh, R_e, R_z, R_mu, R_tau,
-           R_kap, R_b, R_m):
-    R_t[i_row] = t
-    R_j[i_row] = j
-    for k in range(x.size):
-        R_x[i_row, k] = x[k]
-    for k in range(z.size):
-        zh = zhat[k] if mask[k] else z[k]
-        R_zh[i_row, k] = zh
-        R_e[i_row, k] = zh - z[k]
-        R_z[i_row, k] = z[k]
-        R_m[i_row, k] = m_all[k]
-    for k in range(mu.size):
-        R_mu[i_row, k] = mu[k]
-    for k in range(taus.size):
-        R_tau[i_row, k] = taus[k]
-        R_kap[i_row, k] = kap[k]
-        R_b[i_row, k] = bb[k]
-
-
-# ---------------------------------------------------------------------------------------------
-# The hybrid loop, written once; inlined into one kernel per family of closed loops (below).
-
-# ---------------------------------------------------------------------------------------------
-# the generic closed loop: calls the compiled twins of the seven callables
-# (pf, ph, rf, rh, fh, cf, ch) = plant dynamics/output, reference dynamics/output, feedforward output,
-# controller dynamics/output, each in the in-place form f(t, x, u, p, out) (a function that returns its
-# value is wrapped by the generated module, which checks the length); Q = (their seven packed params, dims).
-# Nothing is allocated per call: the outputs are written straight into z = (y_p, y_r, u_f, u_c) and into dx,
-# the inputs come from the scratch vector cin = (y^_p, y^_r | u = 0 | u_p | u_f), 2 n_y + 3 n_u entries.
-# The functions come as arguments: from a generated module's attributes (nqcs.kernels.generated).
-@njit(inline="always")
-def sig_with(ph, rh, fh, ch, t, x, zhat, mask, Q, z, cin):
-    # the kernel's arrays outlive this call: borrowed, so that neither they nor their slices are counted
-    # around every call of a user function (about 6 ns an array and call; kernels._borrow)
-    x, zhat, mask, z, cin = borrowed((x, zhat, mask, z, cin))
-    dims = Q[7]
-    n_p, n_r, n_y, n_u = dims[0], dims[1], dims[3], dims[4]
-    xp = x[:n_p]
-    xr = x[n_p:n_p + n_r]
-    xc = x[n_p + n_r:]
-    o = 2 * n_y
-    zu = cin[o:o + n_u]
-    for k in range(n_u):
-        zu[k] = 0.0
-    ph(t, xp, zu, Q[1], z[:n_y])
-    for k in range(n_u):
-        zu[k] = 0.0
-    rh(t, xr, zu, Q[3], z[n_y:o])
-    fh(t, zu[:0], xr, Q[4], z[o:o + n_u])
-    for k in range(n_y):
-        cin[k] = zhat[k] if mask[k] else z[k]
-        cin[n_y + k] = zhat[n_y + k] if mask[n_y + k] else z[n_y + k]
-    ch(t, xc, cin[:o], Q[6], z[o + n_u:o + 2 * n_u])
-
-
-@njit(inline="always")
-def rhs_with(pf, ph, rf, rh, fh, cf, ch, t, x, zhat, mask, Q, dx, z, cin):
-    # the flow needs a live signal only where it is not networked: dims[5] says which outputs are read
-    # (1: y_p, 2: y_r, 4: u_c; nqcs.compile.pack.flow_needs); the others are held (zhat) during flows.
-    # u_f is always live: it drives the reference.
-    x, zhat, mask, dx, z, cin = borrowed((x, zhat, mask, dx, z, cin))     # as in sig_with
-    dims = Q[7]
-    n_p, n_r, n_y, n_u, need = dims[0], dims[1], dims[3], dims[4], dims[5]
-    xp = x[:n_p]
-    xr = x[n_p:n_p + n_r]
-    xc = x[n_p + n_r:]
-    o = 2 * n_y
-    zu = cin[o:o + n_u]
-    if need & 1:
-        for k in range(n_u):
-            zu[k] = 0.0
-        ph(t, xp, zu, Q[1], z[:n_y])
-    if need & 2:
-        for k in range(n_u):
-            zu[k] = 0.0
-        rh(t, xr, zu, Q[3], z[n_y:o])
-    fh(t, zu[:0], xr, Q[4], z[o:o + n_u])
-    for k in range(o):
-        cin[k] = zhat[k] if mask[k] else z[k]
-    if need & 4:
-        ch(t, xc, cin[:o], Q[6], z[o + n_u:o + 2 * n_u])
-    ou = o + n_u
-    u = cin[ou:ou + n_u]
-    uf = cin[ou + n_u:ou + 2 * n_u]
-    for k in range(n_u):
-        u[k], uf[k] = nbf.plant_input(zhat, z, mask, n_y, n_u, k)
-    pf(t, xp, u, Q[0], dx[:n_p])
-    rf(t, xr, uf, Q[2], dx[n_p:n_p + n_r])
-    cf(t, xc, cin[:o], Q[5], dx[n_p + n_r:])
-
-
-# ---------------------------------------------------------------------------------------------
-
-@njit
-def keep_alive(a):
-    """Nothing: a use of ``a`` that keeps it alive until here (its borrowed copies are used before)."""
-
-
-@njit(inline="always")
-def memo_sin(cin, k, arg):
-    """``sin(arg)``, remembered in ``cin[k]`` (the argument) and ``cin[k + 1]`` (its sine): computed again only
-    for another argument. Keyed by the argument's value and sign, so that ``-0.0`` and ``0.0`` (whose sines
-    differ in sign) are never mixed up; a NaN never matches. The same double as ``math.sin(arg)``."""
-    if cin[k] == arg and math.copysign(1.0, cin[k]) == math.copysign(1.0, arg):
-        return cin[k + 1]
-    v = math.sin(arg)
-    cin[k] = arg
-    cin[k + 1] = v
-    return v
-
-
-@njit(inline="always")
-def rk4(rhs, sig, P, mask, t0, t1, x, zhat, max_step, max_norm, k1, k2, k3, k4, xt, z, cin, nx):
-    """RK4 in equal steps of at most ``max_step`` from ``t0`` to ``t1``; returns ``(t reached, ok)``.
-    ``nx``: the state's length (a compile-time constant where the kernel knows it)."""
-    n = max(1, math.ceil((t1 - t0) / max_step - 1e-9))
-    dt = (t1 - t0) / n
-    # _bad's test, in the update loop: |v| <= lim fails exactly for a non-finite v or |v| > max_norm
-    lim = max_norm if max_norm < math.inf else _HUGE
-    ok = True
-    tk = t1
-    # the steps after a bad one are skipped, not left: a loop with an early exit ran this flow ~20% slower
-    for k in range(n):
-        if ok:
-            t = t0 + k * dt
-            rhs(t, x, zhat, mask, P, k1, z, cin)
-            for i in range(nx):
-                xt[i] = x[i] + dt / 2 * k1[i]
-            rhs(t + dt / 2, xt, zhat, mask, P, k2, z, cin)
-            for i in range(nx):
-                xt[i] = x[i] + dt / 2 * k2[i]
-            rhs(t + dt / 2, xt, zhat, mask, P, k3, z, cin)
-            for i in range(nx):
-                xt[i] = x[i] + dt * k3[i]
-            rhs(t + dt, xt, zhat, mask, P, k4, z, cin)
-            for i in range(nx):
-                v = x[i] + dt / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i])
-                x[i] = v
-                ok = ok & (abs(v) <= lim)
-            if not ok:
-                tk = t1 if k == n - 1 else t0 + (k + 1) * dt
-    return tk, ok
-
-
-# -- Dormand-Prince 5(4): error-controlled steps, every flow ending exactly at the next event -------------
-# (the coefficients and the step-size rule of Dormand & Prince 1980 / Hairer, Norsett & Wanner II.4, as in
-# SciPy's RK45; nqcs.kernels.reference._rk45 is the same algorithm operation by operation)
-_C2, _C3, _C4, _C5 = 1 / 5, 3 / 10, 4 / 5, 8 / 9
-_A21 = 1 / 5
-_A31, _A32 = 3 / 40, 9 / 40
-_A41, _A42, _A43 = 44 / 45, -56 / 15, 32 / 9
-_A51, _A52, _A53, _A54 = 19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729
-_A61, _A62, _A63, _A64, _A65 = 9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656
-_B1, _B3, _B4, _B5, _B6 = 35 / 384, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84
-_E1, _E3, _E4, _E5, _E6, _E7 = -71 / 57600, 71 / 16695, -71 / 1920, 17253 / 339200, -22 / 525, 1 / 40
-
-
-# rk45, _store and _quantize are called, not inlined: the kernel is about 15 % faster to compile (the two
-# cached ones are compiled once for every family), and with borrowed arrays a call counts no references, so the
-# run time is unchanged (measured: the paper's case, events-only and full storage, RK4 and RK45)
-@njit(nogil=True)
-def rk45(rhs, P, mask, t0, t1, x, zhat, hbox, rtol, atol, max_step, max_norm, K, xt, xn, z, cin):
-    """Integrate from ``t0`` to exactly ``t1``; ``hbox[0]``: the step carried across events (NaN: choose one).
-
-    Returns ``(t reached, ok)``; ``ok`` is False when the state diverged or the step size underflowed.
-    """
-    nx = x.size
-    k1, k2, k3, k4, k5, k6, k7 = K[0], K[1], K[2], K[3], K[4], K[5], K[6]
-    rhs(t0, x, zhat, mask, P, k1, z, cin)
-    h = hbox[0]
-    if math.isnan(h):                          # the first flow: Hairer's starting step (SciPy's select_initial_step)
-        d0 = 0.0
-        d1 = 0.0
-        for i in range(nx):
-            sc = atol + abs(x[i]) * rtol
-            q0 = x[i] / sc
-            q1 = k1[i] / sc
-            d0 += q0 * q0
-            d1 += q1 * q1
-        d0 = math.sqrt(d0 / nx)
-        d1 = math.sqrt(d1 / nx)
-        h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
-        h0 = min(h0, t1 - t0)
-        for i in range(nx):
-            xt[i] = x[i] + h0 * k1[i]
-        rhs(t0 + h0, xt, zhat, mask, P, k2, z, cin)
-        d2 = 0.0
-        for i in range(nx):
-            sc = atol + abs(x[i]) * rtol
-            q2 = (k2[i] - k1[i]) / sc
-            d2 += q2 * q2
-        d2 = math.sqrt(d2 / nx) / h0
-        if d1 <= 1e-15 and d2 <= 1e-15:
-            h1 = max(1e-6, h0 * 1e-3)
-        else:
-            h1 = (0.01 / max(d1, d2)) ** (1 / 5)
-        h = min(100 * h0, h1)
-    t = t0
-    rejected = False
-    while t < t1:
-        h = min(h, max_step)
-        if h < 1e-14 * max(abs(t), 1.0):
-            return t, False                    # the step size underflowed: the flow cannot go on
-        last = t + h >= t1 or t1 - (t + h) < 1e-12 * (t1 - t0)
-        hs = t1 - t if last else h
-        for i in range(nx):
-            xt[i] = x[i] + hs * (_A21 * k1[i])
-        rhs(t + _C2 * hs, xt, zhat, mask, P, k2, z, cin)
-        for i in range(nx):
-            xt[i] = x[i] + hs * (_A31 * k1[i] + _A32 * k2[i])
-        rhs(t + _C3 * hs, xt, zhat, mask, P, k3, z, cin)
-        for i in range(nx):
-            xt[i] = x[i] + hs * (_A41 * k1[i] + _A42 * k2[i] + _A43 * k3[i])
-        rhs(t + _C4 * hs, xt, zhat, mask, P, k4, z, cin)
-        for i in range(nx):
-            xt[i] = x[i] + hs * (_A51 * k1[i] + _A52 * k2[i] + _A53 * k3[i] + _A54 * k4[i])
-        rhs(t + _C5 * hs, xt, zhat, mask, P, k5, z, cin)
-        for i in range(nx):
-            xt[i] = x[i] + hs * (_A61 * k1[i] + _A62 * k2[i] + _A63 * k3[i] + _A64 * k4[i] + _A65 * k5[i])
-        rhs(t + hs, xt, zhat, mask, P, k6, z, cin)
-        for i in range(nx):
-            xn[i] = x[i] + hs * (_B1 * k1[i] + _B3 * k3[i] + _B4 * k4[i] + _B5 * k5[i] + _B6 * k6[i])
-        rhs(t + hs, xn, zhat, mask, P, k7, z, cin)
-        err = 0.0
-        for i in range(nx):
-            sc = atol + max(abs(x[i]), abs(xn[i])) * rtol
-            ei = hs * (_E1 * k1[i] + _E3 * k3[i] + _E4 * k4[i] + _E5 * k5[i] + _E6 * k6[i] + _E7 * k7[i])
-            q = ei / sc
-            err += q * q
-        err = math.sqrt(err / nx)
-        if err < 1.0:
-            fac = 10.0 if err == 0.0 else min(10.0, 0.9 * err ** -0.2)
-            if rejected:
-                fac = min(1.0, fac)
-            t = t1 if last else t + hs
-            for i in range(nx):
-                x[i] = xn[i]
-                k1[i] = k7[i]                  # first same as last
-            if _bad(x, max_norm):
-                hbox[0] = h
-                return t, False
-            # the step carried on: grown from the step taken, or the one proposed before it was cut to t1
-            h = max(hs * fac, h) if last else hs * fac
-            rejected = False
-        else:
-            h = hs * max(0.2, 0.9 * err ** -0.2)
-            rejected = True
-    hbox[0] = h
-    return t1, True
+    int(Status.NONFINITE_GAMMA), int(Status.CANCELLED), int(Status.INVALID_NODE), int(Status.QUANTIZER_FAULT))
 
 
 #: The token :mod:`nqcs.kernels.generated` replaces by ``True`` (the kernel ``kernel_rk45``) or ``False``
@@ -724,7 +366,13 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
             tx = gamma >= 0.0
             lo, hi = nd_lo[n0 + node], nd_hi[n0 + node]
             if q_kind[n0 + node] == 2:
-                sat = _quantize_user(hq, n0 + node, q_m[n0 + node], mu[n0 + node], zi, lo, hi, pay_loc, HP)
+                qs = _quantize_user(hq, n0 + node, q_m[n0 + node], mu[n0 + node], zi, lo, hi, pay_loc, HP)
+                if qs > 1:                         # the user quantizer's fault (_Q_SHAPE, _Q_NAN)
+                    status = _K_QUANT
+                    info[2] = i
+                    info[9] = qs
+                    break
+                sat = qs == 1
             else:
                 sat = _quantize(q_kind[n0 + node], q_n[n0 + node], q_m[n0 + node], mu[n0 + node], zi, lo, hi,
                                 pay_loc)

@@ -89,8 +89,11 @@ def _source_hash(modules) -> str:
 
         here = Path(__file__).parent
         h = hashlib.sha256(f"nqcs {__version__} numba {numba.__version__} python {sys.version}".encode())
-        for f in ("fast.py", "_nbfuncs.py", "_borrow.py", "generated.py", "../compile/layout.py",
-                  "../compile/pieces.py"):
+        # every module of the kernels (a piece moved to a new module still changes the key) and the compile
+        # modules the generated text reads
+        for f in sorted(p.name for p in here.glob("*.py")) + ["../compile/layout.py", "../compile/pieces.py",
+                                                               "../compile/inplace.py"]:
+            h.update(f.encode())
             h.update((here / f).read_bytes())
         _OWN.append(h.hexdigest())
     mods = sorted(set(modules))

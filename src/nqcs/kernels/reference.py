@@ -58,7 +58,7 @@ def _rk4(model, t0, t1, x, zhat, max_step, max_norm):
 def _rk45(model, t0, t1, x, zhat, hbox, rtol, atol, max_step, max_norm):
     """Dormand-Prince 5(4) from ``t0`` to exactly ``t1``, as :func:`nqcs.kernels.fast.rk45` (the same operations in
     the same order, sums left to right); ``hbox[0]`` is the step carried across events (NaN: choose one)."""
-    from .fast import (_A21, _A31, _A32, _A41, _A42, _A43, _A51, _A52, _A53, _A54, _A61, _A62, _A63, _A64, _A65, _B1,
+    from .steps import (_A21, _A31, _A32, _A41, _A42, _A43, _A51, _A52, _A53, _A54, _A61, _A62, _A63, _A64, _A65, _B1,
                        _B3, _B4, _B5, _B6, _C2, _C3, _C4, _C5, _E1, _E3, _E4, _E5, _E6, _E7)
 
     def f(t, y):
