@@ -373,3 +373,36 @@ def test_a_store_in_a_folder_nobody_may_write_is_read_not_called_damaged(tmp_pat
         folder.chmod(0o755)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().splitlines()[-1] == str(expected)
+
+
+def test_stores_of_one_stem_in_one_folder_never_share_a_report(tmp_path):
+    """runs.sqlite and runs.db: a page each; a page that another store wrote is never overwritten."""
+    from nqcs.studies.report import default_report_path
+
+    sweep(study(replicates=1), tmp_path / "runs.sqlite", workers=1)
+    sweep(study(replicates=1, name="other"), tmp_path / "runs.db", workers=1)
+    assert default_report_path(tmp_path / "runs.db") == tmp_path / "runs.db.html"
+    for name, page in (("runs.sqlite", "runs.html"), ("runs.db", "runs.db.html")):
+        res = runner.invoke(app, ["report", str(tmp_path / name)])
+        assert res.exit_code == 0 and page in res.output, res.output
+    assert "nqcs study: tiny-study" in (tmp_path / "runs.html").read_text()
+    assert "nqcs study: other" in (tmp_path / "runs.db.html").read_text()
+    # a store without a suffix would take runs.html, runs.sqlite's page: refused, and the page is kept
+    (tmp_path / "runs").write_bytes((tmp_path / "runs.db").read_bytes())
+    before = (tmp_path / "runs.html").read_text()
+    res = runner.invoke(app, ["report", str(tmp_path / "runs")])
+    assert res.exit_code == 2 and "is the report of another store" in res.output and "--out" in res.output, res.output
+    assert (tmp_path / "runs.html").read_text() == before
+    res = runner.invoke(app, ["report", str(tmp_path / "runs"), "--out", str(tmp_path / "plain.html")])
+    assert res.exit_code == 0 and "nqcs study: other" in (tmp_path / "plain.html").read_text(), res.output
+    # the report of the same store is rewritten in place
+    res = runner.invoke(app, ["report", str(tmp_path / "runs.sqlite")])
+    assert res.exit_code == 0, res.output
+
+
+def test_report_out_in_a_missing_folder_is_a_clear_error(tmp_path):
+    sweep(study(replicates=1), tmp_path / "a.sqlite", workers=1)
+    res = runner.invoke(app, ["report", str(tmp_path / "a.sqlite"), "--out", str(tmp_path / "no" / "such" / "r.html")])
+    assert res.exit_code == 2 and "cannot write the report" in res.output, res.output
+    res = runner.invoke(app, ["report", str(tmp_path / "a.sqlite"), "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "cannot write the report" in res.output, res.output

@@ -548,10 +548,13 @@ def _print_warnings(console, runs):
 
 @app.command()
 def report(run_dir: Path = typer.Argument(..., help="A folder written by 'nqcs run', or a study store "
-                                           "(runs.sqlite) written by 'nqcs sweep'.")):
+                                           "(runs.sqlite) written by 'nqcs sweep'."),
+           out: Path = typer.Option(None, "--out", help="A study store's report: the HTML file to write (default: "
+                                    "beside the store, runs.sqlite -> runs.html).")):
     """(Re)build the self-contained report.html of a run folder, or the HTML report of a study store.
 
-    Examples: nqcs report out/fig1 ; nqcs report runs.sqlite (writes runs.html beside it)
+    Examples: nqcs report out/fig1 ; nqcs report runs.sqlite (writes runs.html beside it) ;
+    nqcs report runs.sqlite --out pages/runs.html
     """
     from .report import write_report
 
@@ -562,7 +565,11 @@ def report(run_dir: Path = typer.Argument(..., help="A folder written by 'nqcs r
         # a study store (or a missing one: said so, not "not a run folder"): nqcs.studies.report
         from .studies.cli import report_store
 
-        raise typer.Exit(report_store(run_dir, console))
+        raise typer.Exit(report_store(run_dir, console, out))
+    if out is not None:
+        console.print(Text(f"--out {out}: only a study store's report goes elsewhere; a run folder's report is "
+                           f"its own report.html ({run_dir / 'report.html'})", style="red"))
+        raise typer.Exit(2)
     try:
         console.print(f"wrote {write_report(run_dir)}")
     except RunFolderError as err:

@@ -198,7 +198,10 @@ class PaperETM(Trigger):
         ``lambdabar_i`` of eq (26), in ``[0, 1)``.
     W, phi : callables
         ``W(e, mu, m, kappa, b, layout)`` and ``phi(z, layout)``; defaults are
-        the example's, eq (33).
+        eq (33)'s: ``NormW()`` = ``|(e_eta, e_r, mu_i)|`` and ``TrackingErrorPhi()``. Section V's
+        text defines W a second way, ``omega_i |(e_eta, e_c)| + |mu_i|`` (``WeightedW``), which
+        the robot-arm example runs as its primary reading beside this one (README,
+        docs/paper-notes.md): pass ``W=WeightedW(omega, ...)`` for it.
     """
 
     gamma: float

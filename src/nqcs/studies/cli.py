@@ -203,14 +203,17 @@ def export_command(args, parquet, store_opt, console, force=False) -> int:
     return 0
 
 
-def report_store(path, console) -> int:
+def report_store(path, console, out=None) -> int:
     from .report import write_study_report
     from .store import StoreError
 
     try:
-        out = write_study_report(path)
+        out = write_study_report(path, out)
     except StoreError as err:
         _red(console, err)
+        return 2
+    except OSError as err:                     # --out in a missing folder, a folder, a read-only place
+        _red(console, f"{out if out is not None else path}: cannot write the report ({err.strerror or err})")
         return 2
     console.print(Text(f"wrote {out}"), highlight=False)
     return 0

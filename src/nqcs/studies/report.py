@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import html
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -210,9 +211,30 @@ def _masp_figure(plt, png, df, studies):
     return title, title, png(fig)
 
 
+def default_report_path(store) -> Path:
+    """Where a store's report goes by default: ``<stem>.html`` for a ``.sqlite`` store, ``<name>.html`` for any
+    other name (``runs.db`` -> ``runs.db.html``), so that stores of one stem in one folder never share a page."""
+    store = Path(store)
+    return store.with_name(store.stem + ".html") if store.suffix == ".sqlite" else store.with_name(store.name + ".html")
+
+
+def _report_owner(page: Path):
+    """The store an existing report page names (its ``nqcs-store`` meta tag), or ``None``."""
+    try:
+        with open(page, encoding="utf-8", errors="replace") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return None
+    m = re.search(r"<meta name='nqcs-store' content='([^']*)'>", head)
+    return html.unescape(m.group(1)) if m else None
+
+
 def write_study_report(store, out=None) -> Path:
-    """Write the HTML report of a study store: ``<store stem>.html`` beside it (``runs.sqlite`` -> ``runs.html``,
-    so that two stores in one folder have a report each) unless ``out`` is given; returns the path."""
+    """Write the HTML report of a study store beside it unless ``out`` is given; returns the path.
+
+    The default name is :func:`default_report_path`'s (``runs.sqlite`` -> ``runs.html``, ``runs.db`` ->
+    ``runs.db.html``), so that two stores in one folder have a report each. A page there that another store
+    wrote (``runs`` beside ``runs.sqlite``) is never overwritten: a :class:`StoreError` asks for ``out``."""
     from ..fileio import write_text
     from ..report import _CSS
     from .store import StoreError
@@ -225,7 +247,8 @@ def write_study_report(store, out=None) -> Path:
     e = html.escape
     last = studies[-1] if studies else {}
     planned = last.get("planned")
-    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>nqcs study: {e(str(name))}</title>"
+    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+             f"<meta name='nqcs-store' content='{e(str(store.resolve()))}'><title>nqcs study: {e(str(name))}</title>"
              f"<style>{_CSS}</style></head><body>", f"<h1>nqcs study: {e(str(name))}</h1>",
              f"<p>store <code>{e(str(store))}</code>: {len(df)} run(s) stored"
              + (f" of {planned} planned by the latest study file" if planned is not None else "")
@@ -279,9 +302,11 @@ def write_study_report(store, out=None) -> Path:
         parts.append(f"<h2>Study file</h2><pre>{e(text)}</pre>")
     parts.append("</body></html>")
     if out is None:
-        out = store.with_name(store.stem + ".html")
-        if out == store:                                   # a store named *.html: never its own report
-            out = store.with_name(store.name + ".html")
+        out = default_report_path(store)
+        owner = _report_owner(out)
+        if owner is not None and owner != str(store.resolve()):
+            raise StoreError(f"{out} is the report of another store ({owner}); give this one's report another "
+                             "file (--out)")
     elif Path(out).resolve() == store.resolve():
         raise StoreError(f"{out}: that is the study store itself; give the report another file")
     return write_text(Path(out), "\n".join(parts))
