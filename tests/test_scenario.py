@@ -596,3 +596,46 @@ def test_a_scenario_chooses_the_integration_method_and_its_tolerances(tmp_path):
     assert np.array_equal(saved.x_p[-1], direct.x_p[-1])
     rk4 = nqcs.simulate(sysm, 1.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0], seed=0)
     assert not np.array_equal(saved.x_p[-1], rk4.x_p[-1])          # the option was not ignored
+
+
+def test_a_run_folder_holds_the_scenarios_own_modules_and_runs_again_from_them_alone(tmp_path):
+    """The module a scenario imports from its folder is copied into the run folder (and its hash recorded in
+    meta.json): the folder's scenario.toml runs again, elsewhere, after the original folder is gone."""
+    import shutil
+
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "model_nqcs_copied.py").write_text(PEND_MODEL)
+    (src / "s.toml").write_text(PEND.replace("MOD", "model_nqcs_copied"))
+    run_scenario(src / "s.toml", tmp_path / "run")
+    meta = json.loads((tmp_path / "run" / "meta.json").read_text())
+    mods = {m["ref"]: m for m in meta["modules"]}
+    assert set(mods) == {"model_nqcs_copied:f", "model_nqcs_copied:h"}, mods
+    assert all(m["sibling"] == "model_nqcs_copied.py" and len(m["sha256"]) == 64 for m in mods.values())
+    assert (tmp_path / "run" / "model_nqcs_copied.py").read_text() == PEND_MODEL
+    moved = tmp_path / "elsewhere"
+    shutil.copytree(tmp_path / "run", moved / "run")
+    shutil.rmtree(src)
+    first = nqcs.load(tmp_path / "run" / "results" / "seed_0.npz")
+    r = CliRunner().invoke(app, ["run", str(moved / "run" / "scenario.toml"), "--out", str(moved / "again")])
+    assert r.exit_code == 0, r.output
+    again = nqcs.load(moved / "again" / "results" / "seed_0.npz")
+    assert np.array_equal(first.x_p, again.x_p)
+    # redone in place: the folder's own module is its source, left as it is
+    r = CliRunner().invoke(app, ["run", str(moved / "run" / "scenario.toml"), "--out", str(moved / "run"),
+                                 "--overwrite"])
+    assert r.exit_code == 0, r.output
+    assert (moved / "run" / "model_nqcs_copied.py").read_text() == PEND_MODEL
+
+
+def test_a_package_next_to_the_scenario_is_copied_without_its_caches(tmp_path):
+    src = tmp_path / "src"
+    (src / "pkg_nqcs_copied" / "__pycache__").mkdir(parents=True)
+    (src / "pkg_nqcs_copied" / "__init__.py").write_text("")
+    (src / "pkg_nqcs_copied" / "dyn.py").write_text(PEND_MODEL)
+    (src / "pkg_nqcs_copied" / "__pycache__" / "junk.pyc").write_bytes(b"x")
+    (src / "s.toml").write_text(PEND.replace("MOD", "pkg_nqcs_copied.dyn"))
+    run_scenario(src / "s.toml", tmp_path / "run")
+    got = tmp_path / "run" / "pkg_nqcs_copied"
+    assert (got / "dyn.py").read_text() == PEND_MODEL and not (got / "__pycache__").exists()
+    assert not list((tmp_path / "run").glob(".*.part"))

@@ -23,6 +23,7 @@ import difflib
 import importlib
 import json
 import math
+import os
 import platform
 import re
 import tomllib
@@ -363,6 +364,67 @@ def _check_timing(i, t: TimingSpec) -> list[str]:
 _BASE_DIR: contextvars.ContextVar = contextvars.ContextVar("nqcs_scenario_dir", default=None)
 
 
+def _sibling_path(base: Path, mod: str):
+    """The file (``name.py``) or package folder of module ``mod`` in the scenario's folder ``base``, or ``None``."""
+    top, _, rest = mod.partition(".")
+    if not top.isidentifier():
+        return None
+    if (base / top / "__init__.py").is_file():
+        return base / top
+    if (base / f"{top}.py").is_file() and not rest:
+        return base / f"{top}.py"
+    return None
+
+
+def scenario_modules(sc, base: Path) -> list[dict]:
+    """The ``module:function`` references of a scenario: ``{"ref", "sibling", "file", "sha256"}`` each, where
+    ``sibling`` is the module's file or package folder next to the scenario (which a run folder copies, so that
+    ``nqcs run <folder>/scenario.toml`` runs again from the folder alone), else ``None`` (a module on
+    ``sys.path``, recorded with its file and hash only)."""
+    import hashlib
+    import importlib.util
+
+    refs = []
+
+    def walk(v):
+        if isinstance(v, dict):
+            for k, x in v.items():
+                if k in ("dynamics", "output") and isinstance(x, str) and ":" in x:
+                    refs.append(x)
+                else:
+                    walk(x)
+        elif isinstance(v, list):
+            for x in v:
+                walk(x)
+
+    walk(sc.model_dump(mode="python"))
+    out, seen = [], set()
+    for ref in refs:
+        if ref in seen:
+            continue
+        seen.add(ref)
+        mod = ref.partition(":")[0]
+        where = _sibling_path(Path(base), mod)
+        file = None
+        if where is not None:
+            file = where / "__init__.py" if where.is_dir() else where
+        else:
+            try:
+                spec = importlib.util.find_spec(mod)
+                file = Path(spec.origin) if spec is not None and spec.origin and spec.has_location else None
+            except (ImportError, ValueError):
+                file = None
+        digest = None
+        if file is not None:
+            try:
+                digest = hashlib.sha256(file.read_bytes()).hexdigest()
+            except OSError:
+                digest = None
+        out.append({"ref": ref, "sibling": None if where is None else where.name,
+                    "file": None if file is None else str(file), "sha256": digest})
+    return out
+
+
 def _sibling(base: Path, mod: str):
     """Module ``mod`` (``name`` or ``package.sub``) from the scenario's folder ``base``, or ``None`` if it is not there.
 
@@ -373,15 +435,11 @@ def _sibling(base: Path, mod: str):
     import importlib.util
     import sys
 
+    where = _sibling_path(base, mod)
+    if where is None:
+        return None
     top, _, rest = mod.partition(".")
-    if not top.isidentifier():
-        return None
-    if (base / top / "__init__.py").is_file():
-        file, search = base / top / "__init__.py", [str(base / top)]
-    elif (base / f"{top}.py").is_file() and not rest:
-        file, search = base / f"{top}.py", None
-    else:
-        return None
+    file, search = (where / "__init__.py", [str(where)]) if where.is_dir() else (where, None)
     name = f"nqcs_scenario_{hashlib.sha256(str(file.resolve()).encode()).hexdigest()[:12]}_{top}"
     m = sys.modules.get(name)
     if m is None:
@@ -1090,12 +1148,42 @@ class RunInterrupted(KeyboardInterrupt):
         self.out, self.written, self.seeds_done = Path(out), written, list(seeds_done)
 
 
+def _copy_modules(base: Path, out: Path, mods) -> None:
+    """Copy the scenario's sibling modules (:func:`scenario_modules`) into the run folder, each atomically; a
+    module that already is the folder's own (a run redone in place) is left as it is."""
+    import shutil
+    import tempfile
+
+    from .fileio import atomic_write
+
+    for name in sorted({m["sibling"] for m in mods if m["sibling"]}):
+        src, dst = Path(base) / name, out / name
+        if dst.exists() and src.resolve() == dst.resolve():
+            continue
+        if src.is_dir():
+            tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", suffix=".part", dir=out))
+            try:
+                shutil.copytree(src, tmp / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+                if dst.is_dir() and not dst.is_symlink():
+                    shutil.rmtree(dst)
+                elif dst.exists() or dst.is_symlink():
+                    dst.unlink()
+                os.replace(tmp / name, dst)
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            with atomic_write(dst, "wb") as fh:
+                fh.write(src.read_bytes())
+
+
 def run_scenario(path, out, *, progress=None, echo=None, overwrite: bool = False, loaded=None) -> dict:
     """Simulate a scenario file (every seed) and write the run folder; returns the summary.
 
     The folder holds ``scenario.toml`` (the file as given), ``resolved.json`` (every parameter,
-    defaults included), ``meta.json`` (versions, seeds, engine), ``results/seed_<k>.npz``,
-    ``summary.json`` and ``report.html``. ``progress(k, t)`` is called with the seed index and
+    defaults included), ``meta.json`` (versions, seeds, engine, the ``module:function`` references with
+    their files' hashes), ``results/seed_<k>.npz``, ``summary.json``, ``report.html``, and a copy of each
+    module the scenario imports from its own folder (``model.py``, or a package), so that
+    ``nqcs run <folder>/scenario.toml`` runs again from the folder alone. ``progress(k, t)`` is called with the seed index and
     the simulated time. Every file is written atomically; ``summary.json`` is written first, the
     moment the folder is prepared, and says ``"complete": true`` only once every seed ran: an
     interrupted run (Ctrl-C, raised as :class:`RunInterrupted`) leaves
@@ -1140,6 +1228,8 @@ def run_scenario(path, out, *, progress=None, echo=None, overwrite: bool = False
         _clear_out(out, present, keep=path)
         finish("running")
         write_text(out / "scenario.toml", text)
+        meta["modules"] = mods = scenario_modules(sc, path.parent)
+        _copy_modules(path.parent, out, mods)
         resolved = sc.model_dump(mode="json")
         if resolved["simulation"]["max_step"] is None and sim.method == "rk4":   # the value the run uses
             from .simulate import default_max_step
