@@ -312,7 +312,7 @@ def test_a_kernel_for_user_functions_is_compiled_once_per_machine(tmp_path):
             "s = nqcs.NetworkedSystem(plant=plant, controller=ctrl, networks=[net])\n"
             "r = nqcs.simulate(s, 0.5, xp0=[0.5, 0.0], xr0=[0.0, 0.0], engine='fast')\n"
             "assert r.meta['engine'] == 'fast'\nprint('INFO', r.meta['engine_info'])\n"
-            "from nqcs.kernels.generated import indirect_module\nk = indirect_module().kernel\n"
+            "from nqcs.kernels.generated import indirect_module\nk = indirect_module().kernel_lean\n"
             "print('SHARED', sum(k.stats.cache_misses.values()), sum(k.stats.cache_hits.values()))\n")
     first, second = _two_processes(code, tmp_path)
     assert "'kernel_compiled_now': True" in first and "cached:" in first

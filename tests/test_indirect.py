@@ -100,7 +100,8 @@ def test_models_of_different_sizes_share_one_compiled_kernel():
     kw = dict(xp0=ra.XP0, xr0=ra.XR0, max_step=1e-3)
     a = nqcs.simulate(user_arms(sysm), 1.0, engine="fast", **kw)                    # 8 states, 2 networks
     b = nqcs.simulate(pendulum(9.81), 1.0, xp0=[0.5, 0.0], xr0=[0.0, 0.0], engine="fast")   # 2 states, 1 network
-    kern = indirect_module().kernel
+    assert _kernel(pendulum(9.81)).entry == "kernel_lean"
+    kern = indirect_module().kernel_lean                           # no user pieces: their branches pruned
     assert len(kern.overloads) == 1                                # one signature: both ran in the same code
     assert a.meta["engine"] == b.meta["engine"] == "fast"
     assert_same(b, nqcs.simulate(pendulum(9.81), 1.0, xp0=[0.5, 0.0], xr0=[0.0, 0.0], engine="reference"))
@@ -120,7 +121,7 @@ def test_user_pieces_of_every_kind_run_in_the_same_shared_kernel():
                                                 phi=U.tracking_phi))]
     base = linear_loop(trigger=nqcs.PaperETM(gamma=10.0, rho=0.1, lambda_bar=0.5))
     for m in models:
-        assert isinstance(_kernel(m), IndirectKernel)
+        assert isinstance(_kernel(m), IndirectKernel) and _kernel(m).entry == "kernel"    # the hooks' branches kept
         assert_same(nqcs.simulate(m, 2.0, engine="fast", **kw), nqcs.simulate(m, 2.0, engine="reference", **kw))
     assert len(indirect_module().kernel.overloads) == 1
     # a user W equal to WeightedW gives the built-in's decisions (the hook's self and layout are rebuilt right)

@@ -492,7 +492,7 @@ def prepare(model):
         from ..kernels.driver import kernel_argtypes
         from ..kernels.indirect import prewarm
 
-        prewarm(kernel_argtypes(model, packed, P, HP, S))
+        prewarm(kernel_argtypes(model, packed, P, HP, S), "kernel" if pieces else "kernel_lean")
     from ..kernels.generated import build_kernel
 
     sizes = [tr[2:] for tr in trials] if trials else []
@@ -537,7 +537,8 @@ def prepare(model):
     if flow[0] == "indirect":
         from ..kernels.indirect import IndirectKernel
 
-        kern, kern45 = IndirectKernel.of(mod, "kernel"), IndirectKernel.of(mod, "kernel_rk45")
+        lean = "" if pieces else "_lean"           # no user pieces: their branches pruned (fast._USER_PIECES)
+        kern, kern45 = IndirectKernel.of(mod, "kernel" + lean), IndirectKernel.of(mod, "kernel_rk45" + lean)
     else:
         kern, kern45 = mod.kernel, mod.kernel_rk45
     packed.update(kernel=kern, kernel_rk45=kern45, kernel_cache=cache_note, HP=HP, S=S,

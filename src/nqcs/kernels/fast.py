@@ -86,6 +86,10 @@ _K_OK, _K_DIVERGED, _K_ORDER, _K_SIGNAL, _K_GAMMA, _K_CANCEL, _K_NODE, _K_QUANT 
 #: the Dormand-Prince flow (about 1.5 s of a cold compile).
 _WITH_RK45 = True
 _STATIC_NX = 0
+#: The token replaced by ``False`` in a kernel for models without user pieces (no user protocol, trigger, W,
+#: phi or quantizer: :func:`nqcs.compile.pack.prepare` chooses it): their branches are pruned before typing,
+#: about a tenth of the shared kernel's cold compile. ``True`` elsewhere.
+_USER_PIECES = True
 
 
 # The hybrid loop as *source*: never compiled here. Every kernel module (nqcs.kernels.generated) contains
@@ -300,6 +304,8 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                     if nrm > best:
                         best = nrm
                         node = l
+            elif not _USER_PIECES:                 # never taken: such a kernel runs RR and TOD only
+                node = 0
             else:                                  # a user protocol, given |e^i_k| per node
                 errs = errb[:n1 - n0]
                 for l in range(n1 - n0):
@@ -313,7 +319,7 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                     info[2] = i
                     info[9] = node
                     break
-            if trig[i] == 2 or (trig[i] == 1 and (w_code[i] == 2 or phi_code[i] == 1)):
+            if _USER_PIECES and (trig[i] == 2 or (trig[i] == 1 and (w_code[i] == 2 or phi_code[i] == 1))):
                 z_loc = zb[:ng]                    # the network-local arguments of a user piece: copies
                 e_loc = eb[:ng]
                 mu_loc = mb[:n1 - n0]
@@ -326,10 +332,10 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                     mu_loc[q] = mu[n0 + q]
             if trig[i] == 0:
                 gamma = math.inf
-            elif trig[i] == 2:
+            elif _USER_PIECES and trig[i] == 2:
                 gamma = hgam(i, z_loc, e_loc, mu_loc, m_loc, kap[i], HP)
             else:                                  # the paper's ETM, eq (25): gamma W^2 - rho lambda phi
-                if w_code[i] == 2:
+                if _USER_PIECES and w_code[i] == 2:
                     w = hw(i, e_loc, mu_loc, m_loc, kap[i], HP)
                 else:
                     # the squared norm of the selected errors: e_eta = e_p - e_r (pack: only where selected),
@@ -349,7 +355,7 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                         w = math.sqrt(w2 + mu2)                             # NormW
                     else:
                         w = t_omega[i] * math.sqrt(w2) + math.sqrt(mu2)     # WeightedW: omega |e_sel| + |mu|
-                if phi_code[i] == 1:
+                if _USER_PIECES and phi_code[i] == 1:
                     ph = hphi(i, z_loc, HP)
                 else:
                     ph = 0.0
@@ -365,7 +371,7 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                 break
             tx = gamma >= 0.0
             lo, hi = nd_lo[n0 + node], nd_hi[n0 + node]
-            if q_kind[n0 + node] == 2:
+            if _USER_PIECES and q_kind[n0 + node] == 2:
                 qs = _quantize_user(hq, n0 + node, q_m[n0 + node], mu[n0 + node], zi, lo, hi, pay_loc, HP)
                 if qs > 1:                         # the user quantizer's fault (_Q_SHAPE, _Q_NAN)
                     status = _K_QUANT

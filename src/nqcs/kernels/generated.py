@@ -502,38 +502,43 @@ def _body():
         params = [a.arg for a in fn.args.args]
         assert tuple(params[:7]) == _HOOKS, params[:7]
         body = "\n".join(src.splitlines()[fn.body[1].lineno - 1:])          # after the docstring
-        assert body.count("_WITH_RK45") == 1 and body.count("_STATIC_NX") == 2
+        assert body.count("_WITH_RK45") == 1 and body.count("_STATIC_NX") == 2 and body.count("_USER_PIECES") == 6
         codes, names = [fast._kernel_body.__code__], set()
         while codes:                                                       # and its nested code, if any
             c = codes.pop()
             names.update(c.co_names)
             codes += [k for k in c.co_consts if inspect.iscode(k)]
-        names = sorted(n for n in names & set(vars(fast)) if n not in ("_WITH_RK45", "_STATIC_NX")
+        names = sorted(n for n in names & set(vars(fast)) if n not in ("_WITH_RK45", "_STATIC_NX", "_USER_PIECES")
                        and not n.startswith("__"))
         assert not set(names) & set(_HOOKS + ("kernel", "kernel_rk45", "_self", "_b", "_C")), names
         _BODY.append((params, body, names))
     return _BODY[0]
 
 
-def _kernel_text(indirect: bool, nx: int = 0) -> str:
-    """The module's two kernels, ``kernel`` (RK4 only) and ``kernel_rk45``, each the text of
+def _kernel_text(indirect: bool, nx: int = 0, user: bool = True) -> str:
+    """The module's kernels, ``kernel`` (RK4 only) and ``kernel_rk45``, each the text of
     :func:`nqcs.kernels.fast._kernel_body` (one function for numba: no wrapper around a compiled body).
 
-    ``indirect``: the seven functions arrive as first-class function arguments (the shared kernel);
-    else they are the module's attributes, read as ``_self.rhs`` (a module attribute that is a dispatcher is
-    lowered without a pointer: the kernel stays cacheable). ``nx``: the state's length where the flow fixes
-    it (0: read from the state).
+    ``indirect``: the seven functions arrive as first-class function arguments (the shared kernel, which
+    also has ``kernel_lean`` and ``kernel_rk45_lean`` for models without user pieces, each compiled at its
+    first use); else they are the module's attributes, read as ``_self.rhs`` (a module attribute that is a
+    dispatcher is lowered without a pointer: the kernel stays cacheable). ``nx``: the state's length where
+    the flow fixes it (0: read from the state). ``user``: whether the model has user pieces (else their
+    branches are pruned, ``fast._USER_PIECES``).
     """
     params, body, names = _body()
     body = body.replace("_STATIC_NX", str(int(nx)))
     out = [f"from nqcs.kernels.fast import {', '.join(names)}  # noqa: F401 - the names the kernel body reads"]
-    for name, rk45 in (("kernel", False), ("kernel_rk45", True)):
+    entries = [("kernel", False, user), ("kernel_rk45", True, user)]
+    if indirect:
+        entries += [("kernel_lean", False, False), ("kernel_rk45_lean", True, False)]
+    for name, rk45, with_user in entries:
         pre = [] if indirect else [f"    {h} = _self.{h}" for h in _HOOKS]
         # the packed parameters outlive the call: used borrowed, without reference counting (kernels._borrow)
         pre += ["    P = _b(P)", "    HP = _b(HP)"]
         args = params if indirect else params[7:]
         out.append(f"\n\n@njit(cache=_C, nogil=True)\ndef {name}({', '.join(args)}):\n" + "\n".join(pre) + "\n"
-                   + body.replace("_WITH_RK45", str(rk45)))
+                   + body.replace("_WITH_RK45", str(rk45)).replace("_USER_PIECES", str(with_user)))
     return "\n".join(out) + "\n"
 
 
@@ -726,7 +731,7 @@ def build_kernel(flow, pieces=(), inplace=(), nx=0):
         body += _hooks(pieces, indirect=True)
     else:
         body += _hooks(pieces)
-        body.append(_kernel_text(indirect=False, nx=nx if inner[0] == "fused" else 0))
+        body.append(_kernel_text(indirect=False, nx=nx if inner[0] == "fused" else 0, user=bool(pieces)))
     cached = not refs.inject
     head = [_HEADER] + [f"import {m} as {a}" for m, a in refs.imports.items()]
     text = "\n".join(head + ["", f"_C = {cached}", "_self = sys.modules[__name__]"] + refs.lines + body)

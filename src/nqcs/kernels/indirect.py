@@ -56,7 +56,7 @@ class IndirectKernel:
     def __init__(self, fns, entry="kernel"):
         self.fns = tuple(fns)
         self.rhs, self.sig = self.fns[0], self.fns[1]
-        self.entry = entry           # the shared module's "kernel" (RK4) or "kernel_rk45"
+        self.entry = entry           # the shared module's "kernel" (RK4), "kernel_rk45", or their "_lean" twins
         self._kern = None
         self._entries = {}           # the argument types' fingerprint -> the compiled entry point
 
