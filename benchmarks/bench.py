@@ -135,6 +135,26 @@ assert r.meta["engine"] == "fast"
 print(time.perf_counter() - t0)
 """
 
+# the floor of user_compile_cached_s: a fresh interpreter that imports nqcs and numba and calls one function
+# loaded from numba's disk cache (numba's own start: its import, its typing and target registries, the BLAS
+# check that imports scipy.linalg); timed from the same point as USER_SNIPPET
+FLOOR_MODULE = """
+from numba import njit
+
+
+@njit(cache=True)
+def one(x):
+    return x + 1.0
+"""
+
+FLOOR_SNIPPET = """
+import time
+t0 = time.perf_counter()
+import nqcs, numba, benchfloor
+benchfloor.one(1.0)
+print(time.perf_counter() - t0)
+"""
+
 LMI_SNIPPET = """
 import time
 t0 = time.perf_counter()
@@ -294,8 +314,24 @@ def main(argv=None):
         res["user_compile_cold_s"], res["user_compile_cached_s"], res["user_compile_new_model_s"] = times_u
         raw["user_compile_s"] = times_u
         raw["user_compile_cold_s"] = colds
+        # the second process against numba's own floor, alternated (three each, medians)
+        Path(tmp, "benchfloor.py").write_text(FLOOR_MODULE)
+        Path(tmp, "benchuser.py").write_text(USER_MODULE)
+        subprocess.run([sys.executable, "-c", FLOOR_SNIPPET], capture_output=True, text=True, check=True, env=env)
+        subprocess.run([sys.executable, "-c", USER_SNIPPET], capture_output=True, text=True, check=True, env=env)
+        floors, seconds = [], []
+        for _ in range(1 if args.quick else 3):
+            for snip, into in ((FLOOR_SNIPPET, floors), (USER_SNIPPET, seconds)):
+                p = subprocess.run([sys.executable, "-c", snip], capture_output=True, text=True, check=True, env=env)
+                into.append(float(p.stdout.split()[0]))
+        res["numba_cached_floor_s"] = statistics.median(floors)
+        raw["numba_cached_floor_s"], raw["user_compile_cached_again_s"] = floors, seconds
+        raw["user_compile_cached_over_floor"] = statistics.median(seconds) / res["numba_cached_floor_s"]
         log(f"user-function model (pendulum): first process on a fresh cache {times_u[0]:.2f} s (nqcs's shared "
-            f"kernel included), second {times_u[1]:.2f} s, an edited model {times_u[2]:.2f} s")
+            f"kernel included), second {times_u[1]:.2f} s, an edited model {times_u[2]:.2f} s; numba's own floor "
+            f"for a second process (import nqcs and numba, call one cached function) {res['numba_cached_floor_s']:.2f} s, "
+            f"the second process again {statistics.median(seconds):.2f} s "
+            f"({raw['user_compile_cached_over_floor']:.2f}x the floor)")
 
     # the ratio goals' cases alternate, run by run, one of each per round (fast_s, handwritten_numba_s, the user
     # pieces' and RK45's): measured one after the other, a burst of load on this shared machine landed on some
@@ -456,7 +492,7 @@ def main(argv=None):
             ("cached_start_s", res["cached_start_s"])]
     rows += [(k, res[k]) for k in ("user_w_s", "user_w_loops_s", "generic_user_s", "rk45_s", "batch_user_1000_s",
                                    "user_compile_cold_s",
-                                   "user_compile_cached_s", "user_compile_new_model_s", "lmi_warm_s", "lmi_cold_s", "hinf_check_s",
+                                   "user_compile_cached_s", "numba_cached_floor_s", "user_compile_new_model_s", "lmi_warm_s", "lmi_cold_s", "hinf_check_s",
                                    "study_10k_local_s", "study_10k_dask_s", "resume_overhead_s") if k in res]
     print()
     print(f"machine: {res['machine']['cores']} cores, {res['machine']['cpu_model']}")
