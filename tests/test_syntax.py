@@ -83,3 +83,17 @@ def test_the_in_place_rewrite_survives_the_race(monkeypatch, tmp_path):
     seen = _flaky(monkeypatch, 1)
     assert inplace.inplace_source(mod.f, "_ip0", (2, 1, 2)) == want
     assert seen[:2] == [True, True]
+
+
+def test_the_compile_memories_are_bounded_and_forget_all_at_once():
+    from nqcs.compile import model, pack
+    from nqcs.compile.memo import Memo
+
+    m = Memo(3)
+    for k in range(3):
+        m.add(k)
+    m[1] = "again"                       # an existing key never clears
+    assert dict(m) == {0: True, 1: "again", 2: True}
+    m.add(3)
+    assert dict(m) == {3: True}
+    assert all(isinstance(x, Memo) and x.limit == 256 for x in (model._PROBED, pack._TRIED, pack._PIECES_TRIED))

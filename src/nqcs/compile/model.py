@@ -17,6 +17,7 @@ import numpy as np
 
 from ..networks import NetworkedSystem, NetworkLayout, Network
 from ..systems import LinearMap
+from .memo import Memo
 
 __all__ = ["NetSpec", "Model", "compile_model"]
 
@@ -113,12 +114,10 @@ def _check_output_ignores_input(role: str, s) -> None:
         return
     _probe(role, s)
     if key is not None:
-        if len(_PROBED) > 256:
-            _PROBED.clear()
         _PROBED.add(key)
 
 
-_PROBED: set = set()    # outputs already probed (function, sizes, parameter values): each is probed once
+_PROBED = Memo()    # outputs already probed (function, sizes, parameter values): each is probed once
 
 
 def _probe_key(s):

@@ -21,6 +21,7 @@ import weakref
 import numpy as np
 
 from ..kernels import _nbfuncs as nbf
+from .memo import Memo
 
 __all__ = ["NotCompilable", "prepare"]
 
@@ -104,13 +105,11 @@ def _twin(fn, system, role, what, n_x, n_u, n_out):
         return got
     got = _twin_user(fn, system, where, n_x, n_u, n_out, digest)
     if key is not None:
-        if len(_TRIED) > 256:
-            _TRIED.clear()
         _TRIED[key] = got
     return got
 
 
-_TRIED: dict = {}   # (function, role, sizes, parameter values) -> its checked twin: each is tried once per process
+_TRIED = Memo()   # (function, role, sizes, parameter values) -> its checked twin: each is tried once per process
 
 
 def _twin_user(fn, system, where, n_x, n_u, n_out, digest):
@@ -299,7 +298,7 @@ def _trial(mod, k, p, args):
         raise NotCompilable(f"{p.where}: {name} returns {out!r}; quantize must return an array of the input's shape")
 
 
-_PIECES_TRIED: set = set()   # (kernel module, argument types, nodes): its pieces' trial calls passed
+_PIECES_TRIED = Memo()   # (kernel module, argument types, nodes): its pieces' trial calls passed
 
 
 def _hook_trials(mod, pieces, HP, S, n_nodes):
@@ -531,8 +530,6 @@ def prepare(model):
         # its own fields would otherwise start the run one call ahead)
         _hook_trials(mod, pieces, tuple(a.copy() for a in HP) if flow[0] == "indirect" else
                      tuple((lay, _fresh(sv)) for lay, sv in HP), S, n_nodes)
-        if len(_PIECES_TRIED) > 256:
-            _PIECES_TRIED.clear()
         _PIECES_TRIED.add(tried)         # tried once per module and argument types in this process
     if flow[0] == "indirect":
         from ..kernels.indirect import IndirectKernel
