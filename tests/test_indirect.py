@@ -405,3 +405,27 @@ def _pend_f(t, x, u, p):
 
 def _pend_h(t, x, u, p):
     return np.array([x[0], x[1]])
+
+
+def test_each_entry_of_the_shared_kernel_is_announced_when_it_is_compiled(monkeypatch):
+    """The module's four entries compile one at a time: one cached entry (the lean one) must not hide the
+    compile of another (a model with user pieces), which was not announced."""
+    import warnings
+
+    from nqcs.kernels import indirect
+
+    class Kern:
+        overloads: dict = {}
+
+    monkeypatch.setattr(indirect, "_ANNOUNCED", set())
+    monkeypatch.setattr(indirect, "_on_disk", lambda kern, argt: argt == "on disk")
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        assert indirect.announce("kernel", "types", Kern())
+        assert not indirect.announce("kernel", "types", Kern())          # once per process
+        assert indirect.announce("kernel_lean", "types", Kern())          # another entry: its own notice
+        assert not indirect.announce("kernel_rk45", "on disk", Kern())    # loaded, not compiled
+        Kern.overloads = {"here": 1}
+        assert not indirect.announce("kernel_rk45_lean", "here", Kern())  # compiled in this process already
+    msgs = [str(x.message) for x in w if issubclass(x.category, nqcs.CompileNotice)]
+    assert len(msgs) == 2 and "RK4, with user pieces" in msgs[0] and "(RK4)" in msgs[1], msgs

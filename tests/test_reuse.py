@@ -381,3 +381,24 @@ def test_a_plain_enum_member_global_is_never_served_stale_by_the_compiled_engine
     second = nqcs.simulate(sysm, 0.5, engine="fast", **KW)
     assert not np.allclose(first.x_p[-1], second.x_p[-1])
     assert_same(second, nqcs.simulate(sysm, 0.5, engine="reference", **KW))
+
+
+def test_the_fingerprints_lazy_set_up_done_twice_at_once_leaves_it_whole(monkeypatch):
+    """Threads calling simulate for the first time at once each ran the set-up; extending the list twice had
+    made every later call of the process fail (ValueError: too many values to unpack)."""
+    sim = importlib.import_module("nqcs.simulate")
+
+    class Racy(list):
+        seen = 0
+
+        def __bool__(self):                 # empty to the first two callers, as to two threads at once
+            Racy.seen += 1
+            return Racy.seen > 2 and len(self) > 0
+
+    monkeypatch.setattr(sim, "_FP", Racy())
+    from nqcs.examples import robot_arms as ra
+
+    sysm = ra.build("rr", "event", T=0.01, Delta=0.0015, w_reading="eq-33")
+    a, b = sim._fingerprint(sysm), sim._fingerprint(sysm)
+    assert len(sim._FP) == 10 and a == b and a is not None
+    assert sim._fingerprint(sysm) == a

@@ -639,3 +639,41 @@ def test_a_package_next_to_the_scenario_is_copied_without_its_caches(tmp_path):
     got = tmp_path / "run" / "pkg_nqcs_copied"
     assert (got / "dyn.py").read_text() == PEND_MODEL and not (got / "__pycache__").exists()
     assert not list((tmp_path / "run").glob(".*.part"))
+
+
+def test_a_module_that_the_scenarios_module_imports_from_its_folder_is_copied_too(tmp_path):
+    import shutil
+
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "consts_nqcs_copied.py").write_text("DAMP = 1.0\n")
+    (src / "model_nqcs_copied2.py").write_text(
+        PEND_MODEL.replace("import numpy as np", "import numpy as np\nfrom consts_nqcs_copied import DAMP")
+                  .replace("- x[1] + u[0]", "- DAMP * x[1] + u[0]"))
+    (src / "s.toml").write_text(PEND.replace("MOD", "model_nqcs_copied2"))
+    run_scenario(src / "s.toml", tmp_path / "run")
+    meta = json.loads((tmp_path / "run" / "meta.json").read_text())
+    extra = [m for m in meta["modules"] if m["ref"] is None]
+    assert [m["sibling"] for m in extra] == ["consts_nqcs_copied.py"] and len(extra[0]["sha256"]) == 64
+    assert (tmp_path / "run" / "consts_nqcs_copied.py").read_text() == "DAMP = 1.0\n"
+    assert not (tmp_path / "run" / "s.toml").exists()
+    shutil.move(str(src), str(tmp_path / "gone"))
+    import sys
+    sys.modules.pop("consts_nqcs_copied", None)
+    r = CliRunner().invoke(app, ["run", str(tmp_path / "run" / "scenario.toml"), "--out", str(tmp_path / "again")])
+    assert r.exit_code == 0, r.output
+
+
+def test_a_packages_hash_covers_the_submodule_that_defines_the_function(tmp_path):
+    from nqcs.scenario import scenario_modules
+
+    src = tmp_path / "src"
+    (src / "pkg_nqcs_hashed").mkdir(parents=True)
+    (src / "pkg_nqcs_hashed" / "__init__.py").write_text("")
+    (src / "pkg_nqcs_hashed" / "dyn.py").write_text(PEND_MODEL)
+    (src / "s.toml").write_text(PEND.replace("MOD", "pkg_nqcs_hashed.dyn"))
+    sc = load_scenario(src / "s.toml")[0]
+    first = scenario_modules(sc, src)
+    assert {m["file"] for m in first if m["ref"]} == {str(src / "pkg_nqcs_hashed" / "dyn.py")}
+    (src / "pkg_nqcs_hashed" / "dyn.py").write_text(PEND_MODEL + "\n# edited\n")
+    assert {m["sha256"] for m in scenario_modules(sc, src)}.isdisjoint({m["sha256"] for m in first})

@@ -400,9 +400,37 @@ def test_stores_of_one_stem_in_one_folder_never_share_a_report(tmp_path):
     assert res.exit_code == 0, res.output
 
 
-def test_report_out_in_a_missing_folder_is_a_clear_error(tmp_path):
+def test_report_out_makes_its_folder_and_never_takes_another_stores_page(tmp_path):
     sweep(study(replicates=1), tmp_path / "a.sqlite", workers=1)
+    sweep(study(replicates=1, name="other"), tmp_path / "b.sqlite", workers=1)
     res = runner.invoke(app, ["report", str(tmp_path / "a.sqlite"), "--out", str(tmp_path / "no" / "such" / "r.html")])
-    assert res.exit_code == 2 and "cannot write the report" in res.output, res.output
+    assert res.exit_code == 0 and "tiny-study" in (tmp_path / "no" / "such" / "r.html").read_text(), res.output
     res = runner.invoke(app, ["report", str(tmp_path / "a.sqlite"), "--out", str(tmp_path)])
     assert res.exit_code == 2 and "cannot write the report" in res.output, res.output
+    assert runner.invoke(app, ["report", str(tmp_path / "a.sqlite")]).exit_code == 0
+    before = (tmp_path / "a.html").read_text()
+    res = runner.invoke(app, ["report", str(tmp_path / "b.sqlite"), "--out", str(tmp_path / "a.html")])
+    assert res.exit_code == 2 and "is the report of another store" in res.output and "remove it" in res.output
+    assert (tmp_path / "a.html").read_text() == before
+
+
+def test_a_report_never_overwrites_a_file_that_nqcs_did_not_write(tmp_path):
+    """A second store named runs.html (runs.sqlite's default page), another store given as --out, a user's own
+    page: each refused, each left as it was."""
+    sweep(study(replicates=1), tmp_path / "runs.sqlite", workers=1)
+    (tmp_path / "runs.html").write_bytes((tmp_path / "runs.sqlite").read_bytes())
+    before = (tmp_path / "runs.html").read_bytes()
+    res = runner.invoke(app, ["report", str(tmp_path / "runs.sqlite")])
+    assert res.exit_code == 2 and "is a study store" in res.output and "--out" in res.output, res.output
+    assert (tmp_path / "runs.html").read_bytes() == before
+    sweep(study(replicates=1, name="other"), tmp_path / "b.sqlite", workers=1)
+    res = runner.invoke(app, ["report", str(tmp_path / "runs.sqlite"), "--out", str(tmp_path / "b.sqlite")])
+    assert res.exit_code == 2 and "is a study store" in res.output, res.output
+    (tmp_path / "mine.html").write_text("<html>my notes</html>")
+    res = runner.invoke(app, ["report", str(tmp_path / "runs.sqlite"), "--out", str(tmp_path / "mine.html")])
+    assert res.exit_code == 2 and "not a report that nqcs wrote" in res.output, res.output
+    assert (tmp_path / "mine.html").read_text() == "<html>my notes</html>"
+    res = runner.invoke(app, ["report", str(tmp_path / "runs.sqlite"), "--out", str(tmp_path / "new.html")])
+    assert res.exit_code == 0
+    assert runner.invoke(app, ["report", str(tmp_path / "runs.sqlite"), "--out", str(tmp_path / "new.html")]
+                         ).exit_code == 0                          # its own page: rewritten

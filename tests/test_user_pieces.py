@@ -206,8 +206,8 @@ def test_a_quantizer_returning_nan_is_an_error_in_both_engines(engine):
 def test_a_quantizer_whose_length_changes_during_a_compiled_run_is_an_error():
     """The kernel returns Status.QUANTIZER_FAULT (no exception leaves it); the front door names the quantizer."""
     sysm = linear_loop(quantizer=U.LateShortQuantizer(), zoom=nqcs.Zoom(mu0=1.0))
-    with pytest.raises(ValueError, match=r"quantizer LateShortQuantizer: quantize returned an array of another "
-                                         r"length than its input during the run"):
+    with pytest.raises(ValueError, match=r"network '[^']+', node '[^']+', t = [0-9.e-]+: quantizer LateShortQuantizer: "
+                                         r"quantize returned an array of another length than its input during the run"):
         nqcs.simulate(sysm, 2.0, engine="fast", xp0=[-1.0, 0.5], xr0=[0.0, 0.0])
     with pytest.raises(ValueError, match=r"quantizer LateShortQuantizer: quantize returned shape"):
         nqcs.simulate(sysm, 2.0, engine="reference", xp0=[-1.0, 0.5], xr0=[0.0, 0.0])

@@ -27,6 +27,27 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=N
                   help="nqcs: event-triggered tracking control of networked and quantized control systems.")
 
 
+@app.callback()
+def _plain_notices():
+    # nqcs's compile notices as one plain line on the command line: the source location Python's warnings
+    # add (the first frame outside nqcs: typer's own code here) says nothing to the user
+    import warnings
+
+    from .errors import CompileNotice
+
+    fmt = warnings.formatwarning
+    if getattr(fmt, "_nqcs", False):
+        return
+
+    def plain(message, category, filename, lineno, line=None):
+        if issubclass(category, CompileNotice):
+            return f"{message}\n"
+        return fmt(message, category, filename, lineno, line)
+
+    plain._nqcs = True
+    warnings.formatwarning = plain
+
+
 @app.command()
 def reproduce(
     out: Path = typer.Option(Path("out/reproduce"), "--out", help="Output folder."),

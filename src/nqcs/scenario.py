@@ -380,8 +380,9 @@ def scenario_modules(sc, base: Path) -> list[dict]:
     """The ``module:function`` references of a scenario: ``{"ref", "sibling", "file", "sha256"}`` each, where
     ``sibling`` is the module's file or package folder next to the scenario (which a run folder copies, so that
     ``nqcs run <folder>/scenario.toml`` runs again from the folder alone), else ``None`` (a module on
-    ``sys.path``, recorded with its file and hash only)."""
-    import hashlib
+    ``sys.path``, recorded with its file and hash only); then, with ``ref`` ``None``, the other modules of the
+    scenario's folder loaded by then (those that its modules import). Call it after the scenario is read.
+    ``sha256``: of the module's file, or of every Python file of a package folder."""
     import importlib.util
 
     refs = []
@@ -407,22 +408,78 @@ def scenario_modules(sc, base: Path) -> list[dict]:
         where = _sibling_path(Path(base), mod)
         file = None
         if where is not None:
-            file = where / "__init__.py" if where.is_dir() else where
+            file = _package_file(where, mod.partition(".")[2]) if where.is_dir() else where
         else:
             try:
                 spec = importlib.util.find_spec(mod)
                 file = Path(spec.origin) if spec is not None and spec.origin and spec.has_location else None
             except (ImportError, ValueError):
                 file = None
-        digest = None
-        if file is not None:
-            try:
-                digest = hashlib.sha256(file.read_bytes()).hexdigest()
-            except OSError:
-                digest = None
+        digest = _digest(where if where is not None else file)
         out.append({"ref": ref, "sibling": None if where is None else where.name,
                     "file": None if file is None else str(file), "sha256": digest})
+    # and what those modules import from the scenario's folder (``from consts import K`` in model.py): every
+    # module of this process whose file is a module or a package directly in that folder
+    named = {m["sibling"] for m in out if m["sibling"]}
+    for name, where in sorted(_folder_modules(Path(base)).items()):
+        if name in named:
+            continue
+        file = where / "__init__.py" if where.is_dir() else where
+        out.append({"ref": None, "sibling": name, "file": str(file), "sha256": _digest(where)})
     return out
+
+
+def _package_file(pkg: Path, rest: str) -> Path:
+    """The file of submodule ``rest`` (``a.b``) of the package folder ``pkg`` (its ``__init__.py`` for ``""``)."""
+    p = pkg.joinpath(*rest.split(".")) if rest else pkg
+    return p / "__init__.py" if p.is_dir() else p.with_suffix(".py")
+
+
+def _digest(where):
+    """SHA-256 of a module file, or of a package folder's Python files (their paths and bytes, sorted), ``None``
+    when unreadable."""
+    import hashlib
+
+    if where is None:
+        return None
+    h = hashlib.sha256()
+    try:
+        if Path(where).is_dir():
+            for f in sorted(Path(where).rglob("*.py")):
+                if "__pycache__" in f.parts:
+                    continue
+                h.update(str(f.relative_to(where)).encode() + b"\0" + f.read_bytes() + b"\0")
+        else:
+            h.update(Path(where).read_bytes())
+    except OSError:
+        return None
+    return h.hexdigest()
+
+
+def _folder_modules(base: Path) -> dict:
+    """``{name: path}`` of the modules loaded in this process from files directly in ``base`` (``x.py``) or from
+    packages directly in it (``pkg/__init__.py``); never nqcs itself nor ``__main__``."""
+    import sys
+
+    try:
+        root = base.resolve()
+    except OSError:
+        return {}
+    found = {}
+    for modname, m in list(sys.modules.items()):
+        f = getattr(m, "__file__", None)
+        if not f or modname == "__main__" or modname == "nqcs" or modname.startswith("nqcs."):
+            continue
+        try:
+            rel = Path(f).resolve().relative_to(root)
+        except (ValueError, OSError):
+            continue
+        first = rel.parts[0]
+        if len(rel.parts) == 1 and first.endswith(".py"):
+            found[first] = root / first
+        elif len(rel.parts) > 1 and (root / first / "__init__.py").is_file():
+            found[first] = root / first
+    return found
 
 
 def _sibling(base: Path, mod: str):

@@ -276,8 +276,11 @@ def _fingerprint(system):
         from .systems import LinearMap
         from .triggers import NormW, PaperETM, TimeTriggered, TrackingErrorPhi, WeightedW
 
-        _FP.extend([params_key, _code_digest, (RoundRobin, TryOnceDiscard), UniformQuantizer, Zoom, LinearMap,
-                    (NormW, WeightedW, TrackingErrorPhi), PaperETM, TimeTriggered, types.FunctionType])
+        got = (params_key, _code_digest, (RoundRobin, TryOnceDiscard), UniformQuantizer, Zoom, LinearMap,
+               (NormW, WeightedW, TrackingErrorPhi), PaperETM, TimeTriggered, types.FunctionType)
+        # one slice assignment, never extend: threads calling simulate for the first time at once each set the
+        # same ten entries (two extends made twenty, and every later call of the process failed)
+        _FP[:] = got
     (params_key, _code_digest, protocols, UniformQuantizer, Zoom, LinearMap, pieces, PaperETM, TimeTriggered,
      FunctionType) = _FP
     parts, fns, done = [], [], {}

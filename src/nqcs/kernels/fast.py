@@ -69,7 +69,8 @@ FLOW_MEMO = 16
 
 #: ``info``, the kernel's small float vector shared with the driver: [0] time reached, [1] jumps, [2] the
 #: network of an error, [3] max |eta|, [4]-[6] sizes (controller input, n_y, n_u), [7] cancel (set by the
-#: caller), [8] progress time, [9] a protocol's bad node or a quantizer's fault (``_Q_SHAPE``, ``_Q_NAN``);
+#: caller), [8] progress time, [9] a protocol's bad node or a quantizer's fault (``_Q_SHAPE``, ``_Q_NAN``, plus
+#: 4 times its node);
 #: from ``_INFO_COUNTS`` on, per network ``i`` three counts of the event log: samples, transmissions and
 #: saturations (``[_INFO_COUNTS + 3 i + k]``)
 _INFO_COUNTS = 10
@@ -373,10 +374,10 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
             lo, hi = nd_lo[n0 + node], nd_hi[n0 + node]
             if _USER_PIECES and q_kind[n0 + node] == 2:
                 qs = _quantize_user(hq, n0 + node, q_m[n0 + node], mu[n0 + node], zi, lo, hi, pay_loc, HP)
-                if qs > 1:                         # the user quantizer's fault (_Q_SHAPE, _Q_NAN)
+                if qs > 1:                         # the user quantizer's fault (_Q_SHAPE, _Q_NAN), and its node
                     status = _K_QUANT
                     info[2] = i
-                    info[9] = qs
+                    info[9] = qs + 4 * node
                     break
                 sat = qs == 1
             else:

@@ -91,8 +91,9 @@ def _source_hash(modules) -> str:
         h = hashlib.sha256(f"nqcs {__version__} numba {numba.__version__} python {sys.version}".encode())
         # every module of the kernels (a piece moved to a new module still changes the key) and the compile
         # modules the generated text reads
+        # (errors.py: the kernel's status codes are constants of its code)
         for f in sorted(p.name for p in here.glob("*.py")) + ["../compile/layout.py", "../compile/pieces.py",
-                                                               "../compile/inplace.py"]:
+                                                               "../compile/inplace.py", "../errors.py"]:
             h.update(f.encode())
             h.update((here / f).read_bytes())
         _OWN.append(h.hexdigest())
@@ -274,7 +275,7 @@ def _load(text: str, key: str, notice=True):
         from ..errors import CompileNotice
 
         if notice:
-            what = notice if isinstance(notice, str) else "a kernel for these functions, once on this machine (about 10-20 s"
+            what = notice if isinstance(notice, str) else "the kernel of this model, once on this machine (about 10-20 s"
             warnings.warn(CompileNotice(f"nqcs: compiling {what}; later processes load it from {folder})"),
                           stacklevel=user_stacklevel())
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".py")
@@ -775,4 +776,6 @@ def indirect_module():
     generated, keyed by nqcs's kernel sources like the others, and compiled once per machine."""
     text = "\n".join([_HEADER, "", "_C = True", "_self = sys.modules[__name__]", _kernel_text(indirect=True)])
     key = hashlib.sha256((_source_hash([]) + text).encode()).hexdigest()[:24]
-    return _load(text, key, notice="nqcs's kernel for models of user functions, once on this machine (about 10 s")
+    # no notice here: each entry is announced when it is compiled (kernels.indirect.announce), since the module's
+    # four entries compile one at a time, at their first use, and the module on disk says nothing of them
+    return _load(text, key, notice=False)

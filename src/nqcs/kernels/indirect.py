@@ -97,6 +97,7 @@ class IndirectKernel:
             argt = _TYPES + tuple(numba.typeof(a) for a in (P, HP, S) + args)
             if argt not in kern.overloads:
                 _await_helper(self.entry, argt)          # compiled by the helper process: loaded from disk
+                announce(self.entry, argt, kern)
                 kern.compile(argt)
             entry = self._entries[key] = kern.overloads[argt].entry_point
         return entry(*self.fns, P, HP, S, *args)
@@ -170,6 +171,34 @@ getattr(indirect_module(), entry).compile(argt)
 """
 
 
+_ENTRIES = {"kernel": "RK4, with user pieces", "kernel_rk45": "RK45, with user pieces",
+            "kernel_lean": "RK4", "kernel_rk45_lean": "RK45"}
+_ANNOUNCED: set = set()     # (entry, argument types) announced in this process
+
+
+def announce(entry, argt, kern=None) -> bool:
+    """Say once per process (a :class:`~nqcs.CompileNotice`) that the shared kernel's ``entry`` is compiled for
+    ``argt`` now: when it is neither in this process nor on disk. Returns whether it is compiled now."""
+    if (entry, argt) in _ANNOUNCED:
+        return False
+    if kern is None:
+        from .generated import indirect_module
+
+        kern = getattr(indirect_module(), entry)
+    if argt in kern.overloads or _on_disk(kern, argt):
+        return False
+    import warnings
+
+    from ..errors import CompileNotice
+    from .generated import cache_dir, user_stacklevel
+
+    _ANNOUNCED.add((entry, argt))
+    warnings.warn(CompileNotice(f"nqcs: compiling nqcs's kernel for models of user functions ({_ENTRIES.get(entry, entry)}"
+                                f"), once on this machine (about 10 s; later processes load it from "
+                                f"{cache_dir()})"), stacklevel=user_stacklevel())
+    return True
+
+
 def prewarm(argt, entry="kernel"):
     """Start compiling the shared kernel for the argument types ``argt`` in a helper process, when it is in
     neither this process nor the disk cache.
@@ -187,15 +216,17 @@ def prewarm(argt, entry="kernel"):
     import sys
 
     key = (entry, argt)
-    if key in _HELPERS or os.environ.get("NQCS_COMPILE_HELPER", "1") == "0" or (os.cpu_count() or 1) < 2:
+    if key in _HELPERS:
         return
     _HELPERS[key] = None
     try:
         from .generated import indirect_module
 
         kern = getattr(indirect_module(), entry)
-        if argt in kern.overloads or _on_disk(kern, argt):
+        if not announce(entry, argt, kern):
             return                                   # compiled here, or on disk: nothing to wait for
+        if os.environ.get("NQCS_COMPILE_HELPER", "1") == "0" or (os.cpu_count() or 1) < 2:
+            return                                   # this process compiles it, at the first call
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([p for p in sys.path if p] +
                                                           [os.environ.get("PYTHONPATH", "")]))
         proc = subprocess.Popen([sys.executable, "-c", _HELPER_CODE], stdin=subprocess.PIPE,

@@ -218,23 +218,35 @@ def default_report_path(store) -> Path:
     return store.with_name(store.stem + ".html") if store.suffix == ".sqlite" else store.with_name(store.name + ".html")
 
 
+def _is_sqlite(path: Path) -> bool:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(16) == b"SQLite format 3\x00"
+    except OSError:
+        return False
+
+
 def _report_owner(page: Path):
-    """The store an existing report page names (its ``nqcs-store`` meta tag), or ``None``."""
+    """The store an existing report page names (its ``nqcs-store`` meta tag); ``""`` for a study page of an
+    earlier nqcs that named none; ``None`` for anything else (or no file)."""
     try:
         with open(page, encoding="utf-8", errors="replace") as fh:
             head = fh.read(4096)
     except OSError:
         return None
     m = re.search(r"<meta name='nqcs-store' content='([^']*)'>", head)
-    return html.unescape(m.group(1)) if m else None
+    if m:
+        return html.unescape(m.group(1))
+    return "" if "<title>nqcs study: " in head else None      # a page of an nqcs that did not name its store
 
 
 def write_study_report(store, out=None) -> Path:
     """Write the HTML report of a study store beside it unless ``out`` is given; returns the path.
 
     The default name is :func:`default_report_path`'s (``runs.sqlite`` -> ``runs.html``, ``runs.db`` ->
-    ``runs.db.html``), so that two stores in one folder have a report each. A page there that another store
-    wrote (``runs`` beside ``runs.sqlite``) is never overwritten: a :class:`StoreError` asks for ``out``."""
+    ``runs.db.html``), so that two stores in one folder have a report each. A page that another store wrote
+    (``runs`` beside ``runs.sqlite``, or an ``out`` naming another store's page) is never overwritten: a
+    :class:`StoreError` says whose it is. ``out``'s folder is created if missing."""
     from ..fileio import write_text
     from ..report import _CSS
     from .store import StoreError
@@ -301,15 +313,21 @@ def write_study_report(store, out=None) -> Path:
         text = spec.get("text") or json.dumps(spec.get("study"), indent=2)
         parts.append(f"<h2>Study file</h2><pre>{e(text)}</pre>")
     parts.append("</body></html>")
-    if out is None:
-        out = default_report_path(store)
-        owner = _report_owner(out)
-        if owner is not None and owner != str(store.resolve()):
-            raise StoreError(f"{out} is the report of another store ({owner}); give this one's report another "
-                             "file (--out)")
-    elif Path(out).resolve() == store.resolve():
+    default = out is None
+    out = default_report_path(store) if default else Path(out)
+    if out.resolve() == store.resolve():
         raise StoreError(f"{out}: that is the study store itself; give the report another file")
-    return write_text(Path(out), "\n".join(parts))
+    owner = _report_owner(out)
+    if owner and owner != str(store.resolve()):
+        raise StoreError(f"{out} is the report of another store ({owner}); "
+                         + ("give this one's report another file (--out)" if default else
+                            "remove it first or give this one's report another file"))
+    if owner is None and (out.exists() or out.is_symlink()) and not out.is_dir():
+        what = "a study store" if _is_sqlite(out) else "not a report that nqcs wrote"
+        raise StoreError(f"{out} exists and is {what}; nqcs never overwrites it: remove it first or give the "
+                         "report another file" + (" (--out)" if default else ""))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return write_text(out, "\n".join(parts))
 
 
 def _fmt(v):
