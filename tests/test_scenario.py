@@ -677,3 +677,11 @@ def test_a_packages_hash_covers_the_submodule_that_defines_the_function(tmp_path
     assert {m["file"] for m in first if m["ref"]} == {str(src / "pkg_nqcs_hashed" / "dyn.py")}
     (src / "pkg_nqcs_hashed" / "dyn.py").write_text(PEND_MODEL + "\n# edited\n")
     assert {m["sha256"] for m in scenario_modules(sc, src)}.isdisjoint({m["sha256"] for m in first})
+
+
+def test_validate_names_a_system_only_where_it_has_a_name_of_its_own(tmp_path):
+    (tmp_path / "model_nqcs_named.py").write_text(PEND_MODEL)
+    (tmp_path / "s.toml").write_text(PEND.replace("MOD", "model_nqcs_named"))
+    r = CliRunner().invoke(app, ["validate", str(tmp_path / "s.toml")])
+    assert r.exit_code == 0 and "plant: 2 states; controller: 0 states" in r.output and "plant plant" not in r.output, \
+        r.output

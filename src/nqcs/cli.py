@@ -474,9 +474,11 @@ def validate(scenario: Path = typer.Argument(..., help="Scenario TOML file.")):
         t.add_row(n.name, ", ".join(f"{nd.name}({'+'.join(nd.signals)})" for nd in n.nodes), n.protocol.name,
                   n.trigger.name, f"{n.T:g}", f"{n.Delta:g}", n.timing.name)
     console.print(t)
-    console.print(f"plant {system.plant.name}: {system.plant.n_states} states; controller {system.controller.name}: "
-                  f"{system.controller.n_states} states; horizon {sc.simulation.horizon:g}; seeds "
-                  f"{sc.simulation.seeds}")
+    def named(role, s_):                  # "plant: 2 states", or "plant 'arms': 8 states" where it has a name
+        return f"{role}{'' if s_.name in (role, '') else f' {s_.name!r}'}: {s_.n_states} states"
+
+    console.print(Text(f"{named('plant', system.plant)}; {named('controller', system.controller)}; horizon "
+                       f"{sc.simulation.horizon:g}; seeds {sc.simulation.seeds}"))
 
 
 @app.command()
