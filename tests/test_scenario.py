@@ -685,3 +685,13 @@ def test_validate_names_a_system_only_where_it_has_a_name_of_its_own(tmp_path):
     r = CliRunner().invoke(app, ["validate", str(tmp_path / "s.toml")])
     assert r.exit_code == 0 and "plant: 2 states; controller: 0 states" in r.output and "plant plant" not in r.output, \
         r.output
+
+
+def test_nqcs_run_says_how_long_the_announced_compile_took(tmp_path):
+    (tmp_path / "model_nqcs_timed.py").write_text(PEND_MODEL.replace("- x[1]", "- 0.75 * x[1]"))
+    (tmp_path / "s.toml").write_text(PEND.replace("MOD", "model_nqcs_timed").replace('engine = "reference"',
+                                                                                      'engine = "fast"'))
+    r = CliRunner().invoke(app, ["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "a")])
+    assert r.exit_code == 0 and re.search(r"compiled the kernels of this model in [0-9.]+ s", r.output), r.output
+    r = CliRunner().invoke(app, ["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "b")])
+    assert r.exit_code == 0 and "compiled the kernels" not in r.output, r.output

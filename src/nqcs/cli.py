@@ -546,6 +546,11 @@ def run(
     console.print("the error columns: each network's outputs (plant against reference), then the tracking error "
                   "eta of the whole loop (x_p - x_r, or y_p - y_r where the state dimensions differ)")
     _print_warnings(console, summary["runs"])
+    compiled = [r.get("engine_info") or {} for r in summary["runs"]]
+    compiled = [i for i in compiled if i.get("kernel_compiled_now")]
+    if compiled:                          # the compile announced at the start: how long it took
+        console.print(Text(f"compiled the kernels of this model in {sum(i.get('compile_s') or 0.0 for i in compiled):.1f} s "
+                           "(once on this machine: later runs load them)"))
     console.print(f"wrote {out}/ (scenario.toml, resolved.json, meta.json, results/, summary.json, report.html)")
     if not summary["success"]:
         for r in summary["runs"]:
