@@ -50,3 +50,17 @@ def test_tables_are_never_cut_when_piped(tmp_path, monkeypatch):
     short.write_text(BASE.replace('name = "a"', f'name = "{"m" * 60}"').replace("horizon = 1.0", "horizon = 0.2"))
     r = CliRunner().invoke(app, ["run", str(short), "--out", str(tmp_path / "o")])
     assert r.exit_code == 0 and "…" not in r.output and "m" * 60 in r.output, r.output
+
+
+def test_the_command_lines_plain_notices_are_undone_when_the_command_ends():
+    import warnings
+
+    from typer.testing import CliRunner
+
+    from nqcs.cli import app
+
+    before = warnings.formatwarning
+    for _ in range(2):
+        r = CliRunner().invoke(app, ["validate", "examples/paper_fig2_tod.toml"])
+        assert r.exit_code == 0, r.output
+        assert warnings.formatwarning is before

@@ -695,3 +695,40 @@ def test_nqcs_run_says_how_long_the_announced_compile_took(tmp_path):
     assert r.exit_code == 0 and re.search(r"compiled the kernels of this model in [0-9.]+ s", r.output), r.output
     r = CliRunner().invoke(app, ["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "b")])
     assert r.exit_code == 0 and "compiled the kernels" not in r.output, r.output
+
+
+def test_two_scenario_folders_with_a_helper_module_of_one_name_each_get_their_own(tmp_path):
+    """A/model.py and B/model.py each import their own consts.py: in one process, B's run read A's constants
+    (Python keeps a module under its plain name), silently, and B's run folder had no consts.py."""
+    for folder, damp in (("A", "1.0"), ("B", "50.0")):
+        d = tmp_path / folder
+        d.mkdir()
+        (d / "consts_nqcs_two.py").write_text(f"DAMP = {damp}\n")
+        (d / "model_nqcs_two.py").write_text(
+            PEND_MODEL.replace("import numpy as np", "import numpy as np\nfrom consts_nqcs_two import DAMP")
+                      .replace("- x[1] + u[0]", "- DAMP * x[1] + u[0]"))
+        (d / "s.toml").write_text(PEND.replace("MOD", "model_nqcs_two"))
+    run_scenario(tmp_path / "A" / "s.toml", tmp_path / "runA")
+    run_scenario(tmp_path / "B" / "s.toml", tmp_path / "runB")
+    fb = load_scenario(tmp_path / "B" / "s.toml")[1].plant.dynamics
+    assert fb(0.0, np.array([0.0, 1.0]), np.zeros(1), {"g": 9.81})[1] == -50.0
+    assert (tmp_path / "runB" / "consts_nqcs_two.py").read_text() == "DAMP = 50.0\n"
+    a = nqcs.load(tmp_path / "runA" / "results" / "seed_0.npz")
+    b = nqcs.load(tmp_path / "runB" / "results" / "seed_0.npz")
+    assert not np.array_equal(a.x_p[-1], b.x_p[-1])
+
+
+def test_a_module_of_the_folder_imported_by_the_driver_is_not_copied(tmp_path, monkeypatch):
+    """Only what the scenario's modules import is copied: a driver's own module of that folder stays out."""
+    import importlib
+
+    d = tmp_path / "src"
+    d.mkdir()
+    (d / "private_nqcs_notes.py").write_text("TOKEN = 'secret'\n")
+    (d / "model_nqcs_alone.py").write_text(PEND_MODEL)
+    (d / "s.toml").write_text(PEND.replace("MOD", "model_nqcs_alone"))
+    monkeypatch.syspath_prepend(str(d))
+    importlib.import_module("private_nqcs_notes")
+    run_scenario(d / "s.toml", tmp_path / "run")
+    assert not (tmp_path / "run" / "private_nqcs_notes.py").exists()
+    assert (tmp_path / "run" / "model_nqcs_alone.py").exists()

@@ -434,3 +434,32 @@ def test_a_report_never_overwrites_a_file_that_nqcs_did_not_write(tmp_path):
     assert res.exit_code == 0
     assert runner.invoke(app, ["report", str(tmp_path / "runs.sqlite"), "--out", str(tmp_path / "new.html")]
                          ).exit_code == 0                          # its own page: rewritten
+
+
+def test_a_report_refuses_a_pipe_and_side_files_and_follows_links_and_moved_folders(tmp_path):
+    import os
+    import shutil
+
+    real = tmp_path / "real"
+    real.mkdir()
+    sweep(study(replicates=1), real / "runs.sqlite", workers=1)
+    os.mkfifo(tmp_path / "fifo.html")                     # opened for reading, it would block for ever
+    res = runner.invoke(app, ["report", str(real / "runs.sqlite"), "--out", str(tmp_path / "fifo.html")])
+    assert res.exit_code == 2 and "not a regular file" in res.output, res.output
+    for side in ("runs.sqlite-journal", "runs.sqlite-wal", "runs.sqlite-shm"):
+        res = runner.invoke(app, ["report", str(real / "runs.sqlite"), "--out", str(real / side)])
+        assert res.exit_code == 2 and "beside the store" in res.output, res.output
+    (tmp_path / "notes.txt").write_text("<title>nqcs study: x</title> my notes")
+    res = runner.invoke(app, ["report", str(real / "runs.sqlite"), "--out", str(tmp_path / "notes.txt")])
+    assert res.exit_code == 2 and (tmp_path / "notes.txt").read_text().endswith("my notes"), res.output
+    assert runner.invoke(app, ["report", str(real / "runs.sqlite")]).exit_code == 0
+    (tmp_path / "link.html").symlink_to(real / "runs.html")
+    res = runner.invoke(app, ["report", str(real / "runs.sqlite"), "--out", str(tmp_path / "link.html")])
+    assert res.exit_code == 0 and (tmp_path / "link.html").is_symlink(), res.output
+    # a folder moved, or copied, keeps a page naming the old place: its report is rewritten, not refused
+    shutil.copytree(real, tmp_path / "copy")
+    assert runner.invoke(app, ["report", str(tmp_path / "copy" / "runs.sqlite")]).exit_code == 0
+    shutil.move(str(real), str(tmp_path / "moved"))
+    res = runner.invoke(app, ["report", str(tmp_path / "moved" / "runs.sqlite")])
+    assert res.exit_code == 0, res.output
+    assert str((tmp_path / "moved" / "runs.sqlite").resolve()) in (tmp_path / "moved" / "runs.html").read_text()

@@ -28,24 +28,28 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=N
 
 
 @app.callback()
-def _plain_notices():
-    # nqcs's compile notices as one plain line on the command line: the source location Python's warnings
-    # add (the first frame outside nqcs: typer's own code here) says nothing to the user
+def _plain_notices(ctx: typer.Context):
+    # nqcs's compile notices as one plain line while a command runs: the source location Python's warnings
+    # add (the first frame outside nqcs: typer's own code here) says nothing to the user. Other warnings keep
+    # Python's format; the formatter is put back when the command ends (a command run in-process, by a test
+    # or a notebook, leaves the process as it was)
     import warnings
 
     from .errors import CompileNotice
 
     fmt = warnings.formatwarning
-    if getattr(fmt, "_nqcs", False):
-        return
 
     def plain(message, category, filename, lineno, line=None):
         if issubclass(category, CompileNotice):
             return f"{message}\n"
         return fmt(message, category, filename, lineno, line)
 
-    plain._nqcs = True
+    def restore():
+        if warnings.formatwarning is plain:
+            warnings.formatwarning = fmt
+
     warnings.formatwarning = plain
+    ctx.call_on_close(restore)
 
 
 @app.command()

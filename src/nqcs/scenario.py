@@ -381,7 +381,9 @@ def scenario_modules(sc, base: Path) -> list[dict]:
     ``sibling`` is the module's file or package folder next to the scenario (which a run folder copies, so that
     ``nqcs run <folder>/scenario.toml`` runs again from the folder alone), else ``None`` (a module on
     ``sys.path``, recorded with its file and hash only); then, with ``ref`` ``None``, the other modules of the
-    scenario's folder loaded by then (those that its modules import). Call it after the scenario is read.
+    scenario's folder that its modules imported when they were loaded (``from consts import K``; a module
+    imported only inside a function, at run time, is not seen: import it at the top of the module). Call
+    it after the scenario is read.
     ``sha256``: of the module's file, or of every Python file of a package folder."""
     import importlib.util
 
@@ -421,7 +423,7 @@ def scenario_modules(sc, base: Path) -> list[dict]:
     # and what those modules import from the scenario's folder (``from consts import K`` in model.py): every
     # module of this process whose file is a module or a package directly in that folder
     named = {m["sibling"] for m in out if m["sibling"]}
-    for name, where in sorted(_folder_modules(Path(base)).items()):
+    for name, where in sorted(_folder_modules(Path(base), named).items()):
         if name in named:
             continue
         file = where / "__init__.py" if where.is_dir() else where
@@ -456,9 +458,11 @@ def _digest(where):
     return h.hexdigest()
 
 
-def _folder_modules(base: Path) -> dict:
-    """``{name: path}`` of the modules loaded in this process from files directly in ``base`` (``x.py``) or from
-    packages directly in it (``pkg/__init__.py``); never nqcs itself nor ``__main__``."""
+def _folder_modules(base: Path, named=()) -> dict:
+    """``{name: path}`` of the modules of the folder ``base`` (a file ``x.py`` directly in it, or a package
+    directly in it) that the scenario modules of that folder imported in this process (:func:`_sibling`
+    records them), and are still loaded; never nqcs itself, never a module imported for another reason (a
+    driver script's own, with the folder on ``sys.path``)."""
     import sys
 
     try:
@@ -466,19 +470,13 @@ def _folder_modules(base: Path) -> dict:
     except OSError:
         return {}
     found = {}
-    for modname, m in list(sys.modules.items()):
-        f = getattr(m, "__file__", None)
-        if not f or modname == "__main__" or modname == "nqcs" or modname.startswith("nqcs."):
+    for modname in sorted(_FOLDER_IMPORTS.get(root, ())):
+        m = sys.modules.get(modname)
+        entry = _in_folder(m, root) if m is not None else None
+        if entry is None or modname.startswith("nqcs_scenario_") or modname == "nqcs" or modname.startswith("nqcs."):
             continue
-        try:
-            rel = Path(f).resolve().relative_to(root)
-        except (ValueError, OSError):
-            continue
-        first = rel.parts[0]
-        if len(rel.parts) == 1 and first.endswith(".py"):
-            found[first] = root / first
-        elif len(rel.parts) > 1 and (root / first / "__init__.py").is_file():
-            found[first] = root / first
+        if entry not in named:
+            found[entry] = root / entry
     return found
 
 
@@ -503,12 +501,70 @@ def _sibling(base: Path, mod: str):
         spec = importlib.util.spec_from_file_location(name, file, submodule_search_locations=search)
         m = importlib.util.module_from_spec(spec)
         sys.modules[name] = m
+        _unshadow(base)
+        before = set(sys.modules)
         try:
             spec.loader.exec_module(m)
         except BaseException:
             del sys.modules[name]
             raise
+        finally:
+            _record_imports(base, set(sys.modules) - before)
     return importlib.import_module(f"{name}.{rest}") if rest else m
+
+
+#: per scenario folder (resolved), the names of the modules of that folder its modules imported (kept for the
+#: run folder, which copies them: scenario_modules)
+_FOLDER_IMPORTS: dict = {}
+
+
+def _in_folder(m, root: Path):
+    """The top-level entry (``x.py`` or a package folder) directly in ``root`` that module ``m`` comes from."""
+    f = getattr(m, "__file__", None)
+    if not f:
+        return None
+    try:
+        rel = Path(f).resolve().relative_to(root)
+    except (ValueError, OSError):
+        return None
+    first = rel.parts[0]
+    if len(rel.parts) == 1 and first.endswith(".py"):
+        return first
+    if len(rel.parts) > 1 and (root / first / "__init__.py").is_file():
+        return first
+    return None
+
+
+def _record_imports(base: Path, names) -> None:
+    import sys
+
+    root = base.resolve()
+    got = _FOLDER_IMPORTS.setdefault(root, set())
+    for n in names:
+        m = sys.modules.get(n)
+        if m is not None and _in_folder(m, root) is not None:
+            got.add(n)
+
+
+def _unshadow(base: Path) -> None:
+    """Forget the modules that another scenario folder's modules imported by a name that a module of ``base``
+    would import too (``from consts import K``, with a ``consts.py`` in both folders): Python keeps the first
+    under its plain name, and the second scenario's model would read the first one's constants, silently.
+    Only modules recorded for another scenario folder (:func:`_record_imports`) are forgotten, never a
+    module of the standard library or of an installed package."""
+    import sys
+
+    root = base.resolve()
+    for other, names in _FOLDER_IMPORTS.items():
+        if other == root:
+            continue
+        for n in list(names):
+            top = n.partition(".")[0]
+            if not ((root / f"{top}.py").is_file() or (root / top / "__init__.py").is_file()):
+                continue
+            m = sys.modules.get(n)
+            if m is not None and _in_folder(m, other) is not None:
+                del sys.modules[n]
 
 
 def _import(ref: str, path: str):

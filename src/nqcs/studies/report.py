@@ -219,6 +219,8 @@ def default_report_path(store) -> Path:
 
 
 def _is_sqlite(path: Path) -> bool:
+    if not Path(path).is_file():
+        return False
     try:
         with open(path, "rb") as fh:
             return fh.read(16) == b"SQLite format 3\x00"
@@ -229,24 +231,31 @@ def _is_sqlite(path: Path) -> bool:
 def _report_owner(page: Path):
     """The store an existing report page names (its ``nqcs-store`` meta tag); ``""`` for a study page of an
     earlier nqcs that named none; ``None`` for anything else (or no file)."""
+    if not Path(page).is_file():             # missing, a folder, a pipe (never opened: it would block)
+        return None
     try:
         with open(page, encoding="utf-8", errors="replace") as fh:
             head = fh.read(4096)
     except OSError:
         return None
+    if not head.startswith("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"):
+        return None
     m = re.search(r"<meta name='nqcs-store' content='([^']*)'>", head)
     if m:
         return html.unescape(m.group(1))
-    return "" if "<title>nqcs study: " in head else None      # a page of an nqcs that did not name its store
+    # a page of an nqcs that did not name its store
+    return "" if head.startswith("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>nqcs study: ") \
+        else None
 
 
 def write_study_report(store, out=None) -> Path:
     """Write the HTML report of a study store beside it unless ``out`` is given; returns the path.
 
     The default name is :func:`default_report_path`'s (``runs.sqlite`` -> ``runs.html``, ``runs.db`` ->
-    ``runs.db.html``), so that two stores in one folder have a report each. A page that another store wrote
-    (``runs`` beside ``runs.sqlite``, or an ``out`` naming another store's page) is never overwritten: a
-    :class:`StoreError` says whose it is. ``out``'s folder is created if missing."""
+    ``runs.db.html``), so that two stores in one folder have a report each. Never overwritten (a
+    :class:`StoreError` says why): another store's own page (``runs`` beside ``runs.sqlite``; a page naming
+    a store that has moved away is rewritten), a file nqcs did not write, the store's SQLite side files, a
+    pipe or a device. A link is followed. ``out``'s folder is created if missing."""
     from ..fileio import write_text
     from ..report import _CSS
     from .store import StoreError
@@ -315,14 +324,29 @@ def write_study_report(store, out=None) -> Path:
     parts.append("</body></html>")
     default = out is None
     out = default_report_path(store) if default else Path(out)
-    if out.resolve() == store.resolve():
+    if out.is_symlink():                     # a link to a page: the page it points at is written, the link kept
+        out = out.resolve()
+    real = store.resolve()
+    if out.resolve() == real:
         raise StoreError(f"{out}: that is the study store itself; give the report another file")
+    if out.resolve().name in tuple(real.name + s_ for s_ in ("-journal", "-wal", "-shm")) and \
+            out.resolve().parent == real.parent:
+        raise StoreError(f"{out}: that is a file SQLite keeps beside the store; give the report another file")
+    if out.exists() and not out.is_file():
+        if out.is_dir():
+            raise StoreError(f"{out}: cannot write the report (Is a directory)")
+        raise StoreError(f"{out} exists and is not a regular file (a pipe, a device): nqcs never writes a report "
+                         "there; give the report another file")
     owner = _report_owner(out)
-    if owner and owner != str(store.resolve()):
-        raise StoreError(f"{out} is the report of another store ({owner}); "
-                         + ("give this one's report another file (--out)" if default else
-                            "remove it first or give this one's report another file"))
-    if owner is None and (out.exists() or out.is_symlink()) and not out.is_dir():
+    if owner and owner != str(real):
+        # another store's page: refused where it is that store's own default page and that store still
+        # exists (a folder moved or copied carries a page naming its old place: that one is rewritten)
+        theirs = Path(owner)
+        if theirs.is_file() and default_report_path(theirs).resolve() == out.resolve():
+            raise StoreError(f"{out} is the report of another store ({owner}); "
+                             + ("give this one's report another file (--out)" if default else
+                                "remove it first or give this one's report another file"))
+    if owner is None and out.exists():
         what = "a study store" if _is_sqlite(out) else "not a report that nqcs wrote"
         raise StoreError(f"{out} exists and is {what}; nqcs never overwrites it: remove it first or give the "
                          "report another file" + (" (--out)" if default else ""))
