@@ -716,6 +716,9 @@ def test_two_scenario_folders_with_a_helper_module_of_one_name_each_get_their_ow
     a = nqcs.load(tmp_path / "runA" / "results" / "seed_0.npz")
     b = nqcs.load(tmp_path / "runB" / "results" / "seed_0.npz")
     assert not np.array_equal(a.x_p[-1], b.x_p[-1])
+    run_scenario(tmp_path / "A" / "s.toml", tmp_path / "runA2")          # A again, after B took the name
+    assert (tmp_path / "runA2" / "consts_nqcs_two.py").read_text() == "DAMP = 1.0\n"
+    assert np.array_equal(nqcs.load(tmp_path / "runA2" / "results" / "seed_0.npz").x_p, a.x_p)
 
 
 def test_a_module_of_the_folder_imported_by_the_driver_is_not_copied(tmp_path, monkeypatch):

@@ -461,21 +461,17 @@ def _digest(where):
 def _folder_modules(base: Path, named=()) -> dict:
     """``{name: path}`` of the modules of the folder ``base`` (a file ``x.py`` directly in it, or a package
     directly in it) that the scenario modules of that folder imported in this process (:func:`_sibling`
-    records them), and are still loaded; never nqcs itself, never a module imported for another reason (a
-    driver script's own, with the folder on ``sys.path``)."""
-    import sys
-
+    records them; their files as they are now); never nqcs itself, never a module imported for another reason
+    (a driver script's own, with the folder on ``sys.path``)."""
     try:
         root = base.resolve()
     except OSError:
         return {}
     found = {}
-    for modname in sorted(_FOLDER_IMPORTS.get(root, ())):
-        m = sys.modules.get(modname)
-        entry = _in_folder(m, root) if m is not None else None
-        if entry is None or modname.startswith("nqcs_scenario_") or modname == "nqcs" or modname.startswith("nqcs."):
-            continue
-        if entry not in named:
+    for entry in sorted(_FOLDER_IMPORTS.get(root, ((), ()))[1]):
+        # by file, not by the module in sys.modules: a module of the same name from another folder may have
+        # taken its place since (_unshadow), and this folder's model still uses its own
+        if entry not in named and (root / entry).exists():
             found[entry] = root / entry
     return found
 
@@ -513,8 +509,8 @@ def _sibling(base: Path, mod: str):
     return importlib.import_module(f"{name}.{rest}") if rest else m
 
 
-#: per scenario folder (resolved), the names of the modules of that folder its modules imported (kept for the
-#: run folder, which copies them: scenario_modules)
+#: per scenario folder (resolved): the names of the modules of that folder that its modules imported, and their
+#: entries in it (``consts.py``, a package folder), kept for the run folder, which copies them (scenario_modules)
 _FOLDER_IMPORTS: dict = {}
 
 
@@ -539,11 +535,13 @@ def _record_imports(base: Path, names) -> None:
     import sys
 
     root = base.resolve()
-    got = _FOLDER_IMPORTS.setdefault(root, set())
+    mods, entries = _FOLDER_IMPORTS.setdefault(root, (set(), set()))
     for n in names:
         m = sys.modules.get(n)
-        if m is not None and _in_folder(m, root) is not None:
-            got.add(n)
+        entry = _in_folder(m, root) if m is not None else None
+        if entry is not None and not n.startswith("nqcs_scenario_") and n != "nqcs" and not n.startswith("nqcs."):
+            mods.add(n)
+            entries.add(entry)
 
 
 def _unshadow(base: Path) -> None:
@@ -555,7 +553,7 @@ def _unshadow(base: Path) -> None:
     import sys
 
     root = base.resolve()
-    for other, names in _FOLDER_IMPORTS.items():
+    for other, (names, _) in _FOLDER_IMPORTS.items():
         if other == root:
             continue
         for n in list(names):
