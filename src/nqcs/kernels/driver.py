@@ -61,12 +61,14 @@ def run(model, t_final, x0, zhat0, schedules, *, method="rk4", max_step=1e-3, rt
         net = model.nets[int(info[2])].network
         raise ValueError(invalid_node_message(net.protocol, int(info[9]), len(net.nodes)))
     if status == _K_QUANT:
+        from ..quantizers import quantizer_fault
+
         code, node = int(info[9]) % 4, int(info[9]) // 4
         spec = model.nets[int(info[2])]
-        where = (f"network '{spec.network.name}', node '{spec.network.nodes[node].name}', "
-                 f"t = {float(info[0]):.6g}: ")
-        raise ValueError(where + _shape_message(model, "quantizer-nan" if code == _Q_NAN else "quantizer",
-                                                spec.quantizers[node]))
+        what = ("returned NaN for a finite input" if code == _Q_NAN else
+                "returned an array of another length than its input during the run")
+        raise ValueError(f"network '{spec.network.name}', node '{spec.network.nodes[node].name}', "
+                         f"t = {float(info[0]):.6g}: " + quantizer_fault(spec.quantizers[node], what))
     if status in (_K_SIGNAL, _K_GAMMA):
         from ..compile.evaluate import nonfinite_message
 
@@ -172,17 +174,8 @@ def _interruptible(fn, info, *args, progress=None):
     return box["out"]
 
 
-def _shape_message(model, which, quantizer=None):
-    """The error for a user function whose output length changed during a compiled run (``quantizer``: the
-    user quantizer at fault, when known)."""
-    if which in ("quantizer", "quantizer-nan"):
-        from ..quantizers import quantizer_fault
-
-        qs = [q for spec in model.nets for q in spec.quantizers if q is not None and type(q).__dict__.get("code") != 1]
-        q = quantizer if quantizer is not None else (qs[0] if len({type(q_) for q_ in qs}) == 1 else None)
-        what = "returned NaN for a finite input" if which == "quantizer-nan" else \
-            "returned an array of another length than its input during the run"
-        return quantizer_fault(q, what) if q is not None else f"a user quantizer's quantize {what}"
+def _shape_message(model, which):
+    """The error for a user function whose output length changed during a compiled run."""
     role, what = which.split()
     sysm = model.system
     obj = getattr(sysm, role)

@@ -326,11 +326,10 @@ def write_study_report(store, out=None) -> Path:
     out = default_report_path(store) if default else Path(out)
     if out.is_symlink():                     # a link to a page: the page it points at is written, the link kept
         out = out.resolve()
-    real = store.resolve()
-    if out.resolve() == real:
+    real, target = store.resolve(), out.resolve()
+    if target == real:
         raise StoreError(f"{out}: that is the study store itself; give the report another file")
-    if out.resolve().name in tuple(real.name + s_ for s_ in ("-journal", "-wal", "-shm")) and \
-            out.resolve().parent == real.parent:
+    if target.parent == real.parent and target.name in tuple(real.name + s_ for s_ in ("-journal", "-wal", "-shm")):
         raise StoreError(f"{out}: that is a file SQLite keeps beside the store; give the report another file")
     if out.exists() and not out.is_file():
         if out.is_dir():
@@ -342,7 +341,7 @@ def write_study_report(store, out=None) -> Path:
         # another store's page: refused where it is that store's own default page and that store still
         # exists (a folder moved or copied carries a page naming its old place: that one is rewritten)
         theirs = Path(owner)
-        if theirs.is_file() and default_report_path(theirs).resolve() == out.resolve():
+        if theirs.is_file() and default_report_path(theirs).resolve() == target:
             raise StoreError(f"{out} is the report of another store ({owner}); "
                              + ("give this one's report another file (--out)" if default else
                                 "remove it first or give this one's report another file"))
