@@ -327,6 +327,10 @@ def main(argv=None):
         res["numba_cached_floor_s"] = statistics.median(floors)
         raw["numba_cached_floor_s"], raw["user_compile_cached_again_s"] = floors, seconds
         raw["user_compile_cached_over_floor"] = statistics.median(seconds) / res["numba_cached_floor_s"]
+        # the key: the median of every process that found the model's kernel on the machine (the first of them
+        # alone, as cold_compile_s's single runs were, gave 0.75 s in one make bench and 1.0004 s in the next)
+        raw["user_compile_cached_first_s"] = times_u[1]
+        res["user_compile_cached_s"] = statistics.median([times_u[1]] + seconds)
         log(f"user-function model (pendulum): first process on a fresh cache {times_u[0]:.2f} s (nqcs's shared "
             f"kernel included), second {times_u[1]:.2f} s, an edited model {times_u[2]:.2f} s; numba's own floor "
             f"for a second process (import nqcs and numba, call one cached function) {res['numba_cached_floor_s']:.2f} s, "

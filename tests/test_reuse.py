@@ -402,3 +402,26 @@ def test_the_fingerprints_lazy_set_up_done_twice_at_once_leaves_it_whole(monkeyp
     a, b = sim._fingerprint(sysm), sim._fingerprint(sysm)
     assert len(sim._FP) == 10 and a == b and a is not None
     assert sim._fingerprint(sysm) == a
+
+
+def test_a_function_called_compiled_under_a_profiler_keeps_its_cache_key():
+    """numba's dispatcher clears CO_OPTIMIZED on the user's code object when it is called under a profiler
+    (cProfile): the key of the generated module must not change with it (the same model compiled anew,
+    mid-process, the first time a user profiled a script)."""
+    import cProfile
+
+    import numba
+
+    from nqcs.kernels.generated import _code_digest
+
+    ns = {}
+    exec("def g(x):\n    return x * 2.0 + 1.0\n", ns)  # noqa: S102 - a fresh function: its own code object
+    g = ns["g"]
+    before = _code_digest([g])
+    prof = cProfile.Profile()
+    prof.enable()
+    try:
+        numba.njit(g)(1.0)
+    finally:
+        prof.disable()
+    assert _code_digest([g]) == before

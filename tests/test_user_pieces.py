@@ -6,6 +6,7 @@ tests/user_pieces.py, written as a user would.
 """
 import math
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,6 +39,21 @@ def test_a_user_w_equal_to_weighted_w_gives_its_event_log():
         assert np.array_equal(getattr(user, k), getattr(builtin, k)), k
     assert np.allclose(user.event_gamma, builtin.event_gamma, rtol=1e-12, equal_nan=True)
     assert user.meta["engine_info"]["kernel_cache"].startswith("cached")
+
+
+def test_a_plain_user_w_is_inlined_and_one_numba_cannot_inline_is_called():
+    """A plain user W is inlined into the kernel (its hook); one numba compiles but cannot inline (an object-
+    mode block) runs compiled all the same, called, with the decisions of the built-in W."""
+    import sys
+
+    etm = dict(gamma=10.0, rho=0.1, lambda_bar=0.5)
+    builtin = both(linear_loop(trigger=nqcs.PaperETM(W=nqcs.WeightedW(0.1), **etm)))
+    for w, inlined in ((U.example_w, "always"), (U.objmode_w, "never")):
+        res = both(linear_loop(trigger=nqcs.PaperETM(W=w, **etm)))
+        mod = sys.modules[Path(res.meta["engine_info"]["kernel_cache"].split(": ", 1)[1]).stem]
+        assert mod.u0.targetoptions.get("inline", "never") == inlined, w.__name__
+        assert np.array_equal(res.event_transmitted, builtin.event_transmitted), w.__name__
+        assert np.allclose(res.event_gamma, builtin.event_gamma, rtol=1e-12, equal_nan=True)
 
 
 def test_a_user_phi_equal_to_the_tracking_phi():

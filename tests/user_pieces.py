@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 import nqcs
@@ -20,6 +21,14 @@ def example_w(e, mu, m, kappa, b, layout):
     """Section V's W = omega |e_a| + |mu| with e_a = (e_eta, e_c) and omega = 0.1, as a plain function."""
     ea = np.concatenate((nqcs.e_eta(e, layout), e[layout.uc]))
     return 0.1 * np.sqrt(np.sum(ea * ea)) + np.sqrt(np.sum(mu * mu))
+
+
+def objmode_w(e, mu, m, kappa, b, layout):
+    """example_w with its sum in an object-mode block: numba compiles it, but cannot inline it into a caller."""
+    ea = np.concatenate((nqcs.e_eta(e, layout), e[layout.uc]))
+    with numba.objmode(s="float64"):
+        s = float(np.sum(ea * ea))
+    return 0.1 * np.sqrt(s) + np.sqrt(np.sum(mu * mu))
 
 
 def tracking_phi(z, layout):

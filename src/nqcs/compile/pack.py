@@ -504,8 +504,8 @@ def prepare(model):
         mod, cache_note = build_kernel(flow, pieces, sizes, model.n_x)
     bad = check_inplace(mod, trials) if trials else ()
     if bad:                                  # a rewritten function that disagrees with its returning form
-        mod, cache_note = build_kernel(flow, pieces, [None if k in bad else sz for k, sz in enumerate(sizes)],
-                                       model.n_x)
+        sizes = [None if k in bad else sz for k, sz in enumerate(sizes)]
+        mod, cache_note = build_kernel(flow, pieces, sizes, model.n_x)
     from ..kernels.indirect import _fingerprint
 
     tried = (mod.__name__, _fingerprint((HP, S)), tuple(n_nodes)) if pieces else None
@@ -528,13 +528,23 @@ def prepare(model):
             _trial(mod, k, pc, args)
         # on copies: a trial call must leave no trace in what the run starts from (a piece that writes into
         # its own fields would otherwise start the run one call ahead)
-        _hook_trials(mod, pieces, tuple(a.copy() for a in HP) if flow[0] == "indirect" else
-                     tuple((lay, _fresh(sv)) for lay, sv in HP), S, n_nodes)
+        def hooks(m):
+            _hook_trials(m, pieces, tuple(a.copy() for a in HP) if flow[0] == "indirect" else
+                         tuple((lay, _fresh(sv)) for lay, sv in HP), S, n_nodes)
+
+        try:
+            hooks(mod)
+        except NotCompilable:
+            # each piece compiled by itself (above), but not inlined into its hook: numba's inliner has limits
+            # of its own; the module again, with the pieces called
+            mod, cache_note = build_kernel(flow, pieces, sizes, model.n_x, inline=False)
+            hooks(mod)
+            tried = (mod.__name__,) + tried[1:]
         _PIECES_TRIED.add(tried)         # tried once per module and argument types in this process
     if flow[0] == "indirect":
         from ..kernels.indirect import IndirectKernel
 
-        lean = "" if pieces else "_lean"           # no user pieces: their branches pruned (fast._USER_PIECES)
+        lean = "" if pieces else "_lean"           # no user pieces: their branches pruned (fast.USER_TOKENS)
         kern, kern45 = IndirectKernel.of(mod, "kernel" + lean), IndirectKernel.of(mod, "kernel_rk45" + lean)
     else:
         kern, kern45 = mod.kernel, mod.kernel_rk45

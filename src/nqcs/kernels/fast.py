@@ -87,10 +87,19 @@ _K_OK, _K_DIVERGED, _K_ORDER, _K_SIGNAL, _K_GAMMA, _K_CANCEL, _K_NODE, _K_QUANT 
 #: the Dormand-Prince flow (about 1.5 s of a cold compile).
 _WITH_RK45 = True
 _STATIC_NX = 0
-#: The token replaced by ``False`` in a kernel for models without user pieces (no user protocol, trigger, W,
-#: phi or quantizer: :func:`nqcs.compile.pack.prepare` chooses it): their branches are pruned before typing,
-#: about a tenth of the shared kernel's cold compile. ``True`` elsewhere.
-_USER_PIECES = True
+#: The tokens of the user pieces' branches, one per role (a user protocol, trigger, W, phi, quantizer): a
+#: kernel of its own (:mod:`nqcs.kernels.generated`) replaces each by ``True`` only where the model has a piece
+#: of that role, the shared kernel's ``kernel``/``kernel_rk45`` all by ``True`` and its ``_lean`` entries (for
+#: models without user pieces: :func:`nqcs.compile.pack.prepare` chooses them) all by ``False``. numba prunes the
+#: untaken branches before typing: about a tenth of the shared kernel's cold compile, and in a kernel with a
+#: user W only, 2-5 % of its run time (the branches of the other roles, kept, cost that on the paper's case).
+_USER_SEL = True
+_USER_GAM = True
+_USER_W = True
+_USER_PHI = True
+_USER_Q = True
+#: the tokens above, in the order of :data:`nqcs.kernels.generated.ROLE_TOKENS`
+USER_TOKENS = ("_USER_SEL", "_USER_GAM", "_USER_W", "_USER_PHI", "_USER_Q")
 
 
 # The hybrid loop as *source*: never compiled here. Every kernel module (nqcs.kernels.generated) contains
@@ -305,7 +314,7 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                     if nrm > best:
                         best = nrm
                         node = l
-            elif not _USER_PIECES:                 # never taken: such a kernel runs RR and TOD only
+            elif not _USER_SEL:                    # never taken: such a kernel runs RR and TOD only
                 node = 0
             else:                                  # a user protocol, given |e^i_k| per node
                 errs = errb[:n1 - n0]
@@ -320,7 +329,9 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                     info[2] = i
                     info[9] = node
                     break
-            if _USER_PIECES and (trig[i] == 2 or (trig[i] == 1 and (w_code[i] == 2 or phi_code[i] == 1))):
+            if ((_USER_GAM and trig[i] == 2)
+                    or (_USER_W and trig[i] == 1 and w_code[i] == 2)
+                    or (_USER_PHI and trig[i] == 1 and phi_code[i] == 1)):
                 z_loc = zb[:ng]                    # the network-local arguments of a user piece: copies
                 e_loc = eb[:ng]
                 mu_loc = mb[:n1 - n0]
@@ -333,10 +344,10 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                     mu_loc[q] = mu[n0 + q]
             if trig[i] == 0:
                 gamma = math.inf
-            elif _USER_PIECES and trig[i] == 2:
+            elif _USER_GAM and trig[i] == 2:
                 gamma = hgam(i, z_loc, e_loc, mu_loc, m_loc, kap[i], HP)
             else:                                  # the paper's ETM, eq (25): gamma W^2 - rho lambda phi
-                if _USER_PIECES and w_code[i] == 2:
+                if _USER_W and w_code[i] == 2:
                     w = hw(i, e_loc, mu_loc, m_loc, kap[i], HP)
                 else:
                     # the squared norm of the selected errors: e_eta = e_p - e_r (pack: only where selected),
@@ -356,7 +367,7 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                         w = math.sqrt(w2 + mu2)                             # NormW
                     else:
                         w = t_omega[i] * math.sqrt(w2) + math.sqrt(mu2)     # WeightedW: omega |e_sel| + |mu|
-                if _USER_PIECES and phi_code[i] == 1:
+                if _USER_PHI and phi_code[i] == 1:
                     ph = hphi(i, z_loc, HP)
                 else:
                     ph = 0.0
@@ -372,7 +383,7 @@ def _kernel_body(rhs, sig, hw, hphi, hgam, hsel, hq, P, HP, S, n_p, n_r, mask, x
                 break
             tx = gamma >= 0.0
             lo, hi = nd_lo[n0 + node], nd_hi[n0 + node]
-            if _USER_PIECES and q_kind[n0 + node] == 2:
+            if _USER_Q and q_kind[n0 + node] == 2:
                 qs = _quantize_user(hq, n0 + node, q_m[n0 + node], mu[n0 + node], zi, lo, hi, pay_loc, HP)
                 if qs > 1:                         # the user quantizer's fault (_Q_SHAPE, _Q_NAN), and its node
                     status = _K_QUANT

@@ -158,8 +158,12 @@ def _code_digest(objs) -> str:
         # not marshal.dumps: its output depends on reference counts (shared-object flags), so it differs
         # between processes for the same code
         h.update(code.co_code)
+        # not co_flags: numba's dispatcher, called under a profiler (cProfile), clears CO_OPTIMIZED and the
+        # __future__ flags of the user's own code object, which gave the same function a new key, and a compile,
+        # mid-process; what the flags tell of a function (*args, **kwargs, a generator) shows in its counts,
+        # names and bytecode
         h.update(repr((code.co_name, code.co_names, code.co_varnames, code.co_freevars, code.co_cellvars,
-                       code.co_argcount, code.co_kwonlyargcount, code.co_flags)).encode())
+                       code.co_argcount, code.co_posonlyargcount, code.co_kwonlyargcount)).encode())
         for c in code.co_consts:
             if isinstance(c, _t.CodeType):
                 code_bytes(c)
@@ -503,20 +507,35 @@ def _body():
         params = [a.arg for a in fn.args.args]
         assert tuple(params[:7]) == _HOOKS, params[:7]
         body = "\n".join(src.splitlines()[fn.body[1].lineno - 1:])          # after the docstring
-        assert body.count("_WITH_RK45") == 1 and body.count("_STATIC_NX") == 2 and body.count("_USER_PIECES") == 6
+        assert body.count("_WITH_RK45") == 1 and body.count("_STATIC_NX") == 2
+        assert [body.count(tok) for tok in fast.USER_TOKENS] == [1, 2, 2, 2, 1], fast.USER_TOKENS
         codes, names = [fast._kernel_body.__code__], set()
         while codes:                                                       # and its nested code, if any
             c = codes.pop()
             names.update(c.co_names)
             codes += [k for k in c.co_consts if inspect.iscode(k)]
-        names = sorted(n for n in names & set(vars(fast)) if n not in ("_WITH_RK45", "_STATIC_NX", "_USER_PIECES")
+        names = sorted(n for n in names & set(vars(fast)) if n not in ("_WITH_RK45", "_STATIC_NX") + fast.USER_TOKENS
                        and not n.startswith("__"))
         assert not set(names) & set(_HOOKS + ("kernel", "kernel_rk45", "_self", "_b", "_C")), names
         _BODY.append((params, body, names))
     return _BODY[0]
 
 
-def _kernel_text(indirect: bool, nx: int = 0, user: bool = True) -> str:
+#: the roles of user pieces (:class:`nqcs.compile.pieces.Piece`), each with the token of its branches in the
+#: kernel body (:data:`nqcs.kernels.fast.USER_TOKENS`, in this order)
+ROLE_TOKENS = (("select", "_USER_SEL"), ("gamma", "_USER_GAM"), ("w", "_USER_W"), ("phi", "_USER_PHI"),
+               ("quant", "_USER_Q"))
+ALL_ROLES = frozenset(r for r, _ in ROLE_TOKENS)
+
+
+def _with_roles(body: str, roles) -> str:
+    """``body`` with the branches of the user pieces of the roles not in ``roles`` pruned (their tokens False)."""
+    for role, tok in ROLE_TOKENS:
+        body = body.replace(tok, str(role in roles))
+    return body
+
+
+def _kernel_text(indirect: bool, nx: int = 0, roles=ALL_ROLES) -> str:
     """The module's kernels, ``kernel`` (RK4 only) and ``kernel_rk45``, each the text of
     :func:`nqcs.kernels.fast._kernel_body` (one function for numba: no wrapper around a compiled body).
 
@@ -524,22 +543,22 @@ def _kernel_text(indirect: bool, nx: int = 0, user: bool = True) -> str:
     also has ``kernel_lean`` and ``kernel_rk45_lean`` for models without user pieces, each compiled at its
     first use); else they are the module's attributes, read as ``_self.rhs`` (a module attribute that is a
     dispatcher is lowered without a pointer: the kernel stays cacheable). ``nx``: the state's length where
-    the flow fixes it (0: read from the state). ``user``: whether the model has user pieces (else their
-    branches are pruned, ``fast._USER_PIECES``).
+    the flow fixes it (0: read from the state). ``roles``: the roles of the model's user pieces (the branches
+    of the others are pruned, :data:`ROLE_TOKENS`); the shared kernel's ``kernel``/``kernel_rk45`` keep all.
     """
     params, body, names = _body()
     body = body.replace("_STATIC_NX", str(int(nx)))
     out = [f"from nqcs.kernels.fast import {', '.join(names)}  # noqa: F401 - the names the kernel body reads"]
-    entries = [("kernel", False, user), ("kernel_rk45", True, user)]
+    entries = [("kernel", False, roles), ("kernel_rk45", True, roles)]
     if indirect:
-        entries += [("kernel_lean", False, False), ("kernel_rk45_lean", True, False)]
-    for name, rk45, with_user in entries:
+        entries += [("kernel_lean", False, ()), ("kernel_rk45_lean", True, ())]
+    for name, rk45, with_roles in entries:
         pre = [] if indirect else [f"    {h} = _self.{h}" for h in _HOOKS]
         # the packed parameters outlive the call: used borrowed, without reference counting (kernels._borrow)
         pre += ["    P = _b(P)", "    HP = _b(HP)"]
         args = params if indirect else params[7:]
         out.append(f"\n\n@njit(cache=_C, nogil=True)\ndef {name}({', '.join(args)}):\n" + "\n".join(pre) + "\n"
-                   + body.replace("_WITH_RK45", str(rk45)).replace("_USER_PIECES", str(with_user)))
+                   + _with_roles(body.replace("_WITH_RK45", str(rk45)), with_roles))
     return "\n".join(out) + "\n"
 
 
@@ -562,7 +581,7 @@ class _Refs:
         self.inject[f"_o_{name}"] = fn.__globals__
         return f"_o_{name}"
 
-    def add(self, name, python, compiled=None):
+    def add(self, name, python, compiled=None, inline=False):
         """``name = <compiled>`` if importable as it is, else ``njit(<python>)``, else the object injected.
 
         A plain function gets a dispatcher of this module's own, not cached by numba by itself: numba would
@@ -570,6 +589,7 @@ class _Refs:
         it reads, would be served stale; this module's cache is keyed by :func:`_code_digest` instead.
         """
         why = None
+        jit = 'njit(inline="always")' if inline else "njit"
         for obj in (compiled, python):
             if obj is None:
                 continue
@@ -580,7 +600,7 @@ class _Refs:
                 self.modules.append(mod)
                 self.objects.append(obj)
                 expr = f"{alias}.{path}"
-                self.lines.append(f"{name} = {expr}" if hasattr(obj, "py_func") else f"{name} = njit({expr})")
+                self.lines.append(f"{name} = {expr}" if hasattr(obj, "py_func") else f"{name} = {jit}({expr})")
                 return
             why = why or why_
         self.why = self.why or why
@@ -590,7 +610,7 @@ class _Refs:
         plain = python is not None and not hasattr(python, "py_func")
         obj = python if plain else (compiled if compiled is not None else python)
         self.inject[f"_o_{name}"] = obj
-        self.lines.append(f"{name} = _o_{name}" if hasattr(obj, "py_func") else f"{name} = njit(_o_{name})")
+        self.lines.append(f"{name} = _o_{name}" if hasattr(obj, "py_func") else f"{name} = {jit}(_o_{name})")
 
 
 def _hooks(pieces, indirect=False):
@@ -675,7 +695,7 @@ def _inplace_text(fn, k, sizes):
     return _INPLACE_TEXT[key]
 
 
-def build_kernel(flow, pieces=(), inplace=(), nx=0):
+def build_kernel(flow, pieces=(), inplace=(), nx=0, inline=True):
     """The kernel module for a closed loop and its user pieces; returns ``(module, note)``.
 
     ``flow``: ``("linear",)``, ``("fused", rhs, signals)`` (a registered fused flow map) or
@@ -692,7 +712,9 @@ def build_kernel(flow, pieces=(), inplace=(), nx=0):
     ``inplace[k] = (n_x, n_u, n_out)``: user function ``k`` (a function returning a new array, with these
     lengths of its state, input and value) is written into the module in its in-place form where it can be
     (:mod:`nqcs.compile.inplace`); ``None`` or a short tuple: not. The module's ``INPLACE`` lists the
-    indices rewritten, for :func:`nqcs.compile.pack.check_inplace`.
+    indices rewritten, for :func:`nqcs.compile.pack.check_inplace`. ``inline``: the pieces that are plain
+    functions are inlined into their hooks (numba's ``inline="always"``); :func:`nqcs.compile.pack.prepare`
+    builds the module again without, should numba fail to inline one.
     """
     refs = _Refs()
     body, done = [], []
@@ -726,13 +748,17 @@ def build_kernel(flow, pieces=(), inplace=(), nx=0):
     else:
         body.append(_FLOW_CALLED.format(nrt="", B="P", P="P"))
     for k, p in enumerate(pieces):
-        refs.add(f"u{k}", p.fn, p.fn if hasattr(p.fn, "py_func") else None)
+        # a plain function is inlined into its hook (``inline``), and so into the kernel: called, a user W with
+        # numpy temporaries cost about 4 % more of the paper's case (user_w_s); a user's own dispatcher is
+        # called as it is (its options are the user's)
+        refs.add(f"u{k}", p.fn, p.fn if hasattr(p.fn, "py_func") else None, inline=inline)
     if indirect:
         body += flow[3]                      # _s{k}/_l{k}: each piece's self and layout from HP = (HB, HI)
         body += _hooks(pieces, indirect=True)
     else:
         body += _hooks(pieces)
-        body.append(_kernel_text(indirect=False, nx=nx if inner[0] == "fused" else 0, user=bool(pieces)))
+        body.append(_kernel_text(indirect=False, nx=nx if inner[0] == "fused" else 0,
+                                 roles=frozenset(p.role for p in pieces)))
     cached = not refs.inject
     head = [_HEADER] + [f"import {m} as {a}" for m, a in refs.imports.items()]
     text = "\n".join(head + ["", f"_C = {cached}", "_self = sys.modules[__name__]"] + refs.lines + body)
