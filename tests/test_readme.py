@@ -43,6 +43,16 @@ r = nqcs.simulate(s2, 2.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0], seed=1, engine="fast"
 assert r.meta["engine"] == "fast" and r.success, r.meta
 ref = nqcs.simulate(s2, 2.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0], seed=1, engine="reference")
 assert (r.event_transmitted == ref.event_transmitted).all()
+assert r.agrees_with(ref, atol=1e-9) and r != ref
+s3 = nqcs.NetworkedSystem(plant=plant, controller=controller,
+                          networks=[dataclasses.replace(net, trigger=trigger, protocol=Greedy())])
+r3 = nqcs.simulate(s3, 2.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0], seed=1, engine="fast")
+assert r3.meta["engine"] == "fast", r3.meta["engine_info"]
+ref3 = nqcs.simulate(s3, 2.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0], seed=1, engine="reference")
+assert r3.agrees_with(ref3, atol=1e-9)
+tod = nqcs.simulate(nqcs.NetworkedSystem(plant=plant, controller=controller, networks=[dataclasses.replace(
+    net, trigger=trigger, protocol="try-once-discard")]), 2.0, xp0=[1.0, 0.0], xr0=[0.0, 0.0], seed=1)
+assert (tod.event_node == r3.event_node).all()          # the greedy protocol is TOD
 """
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr

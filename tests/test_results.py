@@ -213,3 +213,24 @@ def test_load_names_files_that_are_not_npz_archives(tmp_path):
         with pytest.raises(ResultFileError, match=name + ": not a readable nqcs result") as ei:
             nqcs.load(tmp_path / name)
         assert "allow_pickle" not in str(ei.value) and "pickled" not in str(ei.value)
+
+
+def test_a_run_of_each_engine_agrees_but_is_not_equal():
+    import dataclasses
+
+    sysm = linear_loop(trigger=nqcs.PaperETM(gamma=10.0, rho=0.1, lambda_bar=0.5))
+    kw = dict(xp0=[1.0, -0.5], xr0=[0.0, 0.0], seed=3)
+    fast = nqcs.simulate(sysm, 1.0, engine="fast", **kw)
+    ref = nqcs.simulate(sysm, 1.0, engine="reference", **kw)
+    assert fast.meta["engine"] == "fast"
+    assert fast != ref                                   # meta says which engine ran
+    assert fast.agrees_with(ref) and fast.agrees_with(ref, atol=1e-9)
+    x = fast.x_p.copy()
+    x[-1, 0] += 1e-6
+    off = dataclasses.replace(fast, x_p=x)
+    assert not off.agrees_with(ref, atol=1e-9) and off.agrees_with(ref, atol=1e-5)
+    tx = fast.event_transmitted.copy()
+    tx[np.flatnonzero(fast.event_kind == 0)[1]] ^= True     # one decision flipped: never within a tolerance
+    assert not dataclasses.replace(fast, event_transmitted=tx).agrees_with(ref, atol=1.0)
+    with pytest.raises(TypeError, match="two SimulationResults"):
+        fast.agrees_with(fast.x_p)

@@ -157,7 +157,8 @@ def test_a_user_w_returning_an_array_falls_back_with_the_reason():
     sysm = linear_loop(trigger=nqcs.PaperETM(gamma=1.0, rho=0.5, lambda_bar=0.5, W=U.array_w))
     with pytest.warns(nqcs.FallbackWarning, match=r"network 'net': trigger W array_w: array_w returns ndarray; it "
                                                   r"must return one number"):
-        with pytest.raises(TypeError, match=r"(?s)trigger PaperETM returned array\(.*evaluate must return one number"):
+        with pytest.raises(TypeError, match=r"(?s)network 'net', t=[0-9.e-]+: trigger 'paper-etm': W array_w returned "
+                                            r"array\(.*it must return one number"):
             nqcs.simulate(sysm, 0.3, **KW)           # the reference engine then names the fault at the first sample
 
 

@@ -185,3 +185,30 @@ def test_an_output_that_reads_u_is_refused_rather_than_dropped(role, out, shown)
     kw[role] = ok
     assert nqcs.simulate(nqcs.NetworkedSystem(controller=pd_controller(), networks=[net], **kw), 0.1,
                          xp0=[1.0, 0.5], xr0=[0.0, 0.0], engine="reference").success
+
+
+def test_a_w_or_phi_of_the_wrong_signature_is_refused_naming_it():
+    def w(e, mu, layout):
+        return 1.0
+
+    with pytest.raises(TypeError, match=r"trigger 'paper-etm': W .*w\(e, mu, layout\) cannot be called as "
+                                        r"\(e, mu, m, kappa, b, layout\)"):
+        nqcs.PaperETM(gamma=1.0, rho=0.5, lambda_bar=0.5, W=w)
+    with pytest.raises(TypeError, match=r"trigger 'paper-etm': phi .*<lambda>\(z\) cannot be called as \(z, layout\)"):
+        nqcs.PaperETM(gamma=1.0, rho=0.5, lambda_bar=0.5, phi=lambda z: 0.0)
+    # what can be called so is accepted: *args, defaults, a built-in W
+    nqcs.PaperETM(gamma=1.0, rho=0.5, lambda_bar=0.5, W=lambda *a: 1.0, phi=lambda z, layout, k=2: 0.0)
+    nqcs.PaperETM(gamma=1.0, rho=0.5, lambda_bar=0.5, W=nqcs.WeightedW(0.1))
+
+
+def test_a_parameter_the_dynamics_read_but_were_not_given_is_named():
+    def f(t, x, u, p):
+        return np.array([x[1], -p["G"] * x[0] + u[0]])
+
+    plant = nqcs.System(2, 1, 2, dynamics=f, output=lambda t, x, u, p: x.copy(), params={"g": 9.81}, name="pend")
+    sysm = nqcs.NetworkedSystem(plant=plant, controller=pd_controller(),
+                                networks=[nqcs.Network("n", [nqcs.Node("a", ["yp", "yr", "uc", "uf"])], T=0.01)])
+    with pytest.raises(KeyError, match=r"plant 'pend': dynamics\(t, x, u, params\) reads params\['G'\], which is not "
+                                       r"given \(params: 'g'\)") as info:
+        nqcs.simulate(sysm, 0.1, xp0=[0.1, 0.0], xr0=[0.0, 0.0])
+    assert isinstance(info.value, nqcs.errors.ParamsKeyError)

@@ -20,6 +20,7 @@ __all__ = [
     "NQCSError",
     "CompileNotice",
     "TooLargeError",
+    "ParamsKeyError",
     "check_finite",
     "check_positive",
     "check_nonnegative",
@@ -68,6 +69,17 @@ class CompileNotice(UserWarning):
 
 class NQCSError(RuntimeError):
     """A run-time failure that is not the user's input (reserved for engines)."""
+
+
+class ParamsKeyError(KeyError):
+    """A system's function reads a parameter its ``params`` do not give (found when the model is built).
+
+    A ``KeyError`` (what the function raised), whose message names the system, the function, the key and
+    the keys there are.
+    """
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
 
 
 class TooLargeError(ValueError, MemoryError):

@@ -14,9 +14,10 @@ Interface (``Protocol``)
     successful transmissions so far and ``node_errors[k] = |e^i_k|``, the
     norm of each node's network-induced error at the sampling instant.
 
-To add a protocol: a frozen dataclass subclass implementing both methods,
-registered in ``PROTOCOLS``; the conformance tests in ``tests/helpers.py``
-pick it up.
+Your own protocol is a subclass implementing ``select`` (and ``init_state`` if it keeps a state),
+passed as ``Network(..., protocol=MyProtocol())``; the compiled engine compiles it (docs/engine.md).
+A protocol shipped with nqcs is also registered in ``PROTOCOLS`` (its name, for scenario files);
+the conformance tests in ``tests/helpers.py`` pick it up.
 """
 from __future__ import annotations
 

@@ -323,6 +323,30 @@ class SimulationResult:
         strip = lambda d: {k: v for k, v in d.items() if k not in ("format_version", "engine_info")}  # noqa: E731
         return json.loads(json.dumps(strip(self.meta))) == json.loads(json.dumps(strip(other.meta)))
 
+    def agrees_with(self, other: "SimulationResult", *, atol: float = 0.0) -> bool:
+        """Whether two runs of one model agree: the same event log (times, kinds, nodes, decisions, to the bit)
+        and every stored array within ``atol``; ``meta`` (the engine, the seeds, the compile time) is left
+        out. ``==`` compares ``meta`` as well: a run of each engine is never ``==``, even bit for bit.
+
+        >>> import nqcs
+        >>> fast = nqcs.simulate(system, 5.0, engine="fast")            # doctest: +SKIP
+        >>> fast.agrees_with(nqcs.simulate(system, 5.0, engine="reference"), atol=1e-9)   # doctest: +SKIP
+        True
+        """
+        if not isinstance(other, SimulationResult):
+            raise TypeError(f"agrees_with compares two SimulationResults, got {type(other).__name__}")
+        for k in _ARRAYS:
+            a, b = getattr(self, k), getattr(other, k)
+            if a.shape != b.shape:
+                return False
+            exact = k.startswith("event_") and k != "event_gamma" or a.dtype.kind != "f" or b.dtype.kind != "f"
+            if exact or atol == 0.0:
+                if not np.array_equal(a, b, equal_nan=a.dtype.kind == "f" and b.dtype.kind == "f"):
+                    return False
+            elif not np.allclose(a, b, rtol=0.0, atol=atol, equal_nan=True):
+                return False
+        return True
+
     # -- figures --------------------------------------------------------------------------
     def plot(self, *, ax=None, title: str | None = None, outputs=None):
         """Tracking error per component, cumulative transmissions and a transmission raster per node.

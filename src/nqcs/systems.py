@@ -28,6 +28,8 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from .errors import ParamsKeyError
+
 __all__ = ["System", "LinearMap"]
 
 
@@ -192,7 +194,16 @@ class System:
         for what, fn, n in (("dynamics", self.dynamics, self.n_states), ("output", self.output, self.n_outputs)):
             if fn is None:
                 continue
-            out = np.asarray(fn(t, x, u, self.params), dtype=float)
+            try:
+                out = fn(t, x, u, self.params)
+            except KeyError as err:
+                key = err.args[0] if len(err.args) == 1 else None
+                given = self.params if isinstance(self.params, Mapping) else None
+                if given is None or not isinstance(key, (str, int)) or key in given:
+                    raise
+                raise ParamsKeyError(f"{where}: {what}(t, x, u, params) reads params[{key!r}], which is not "
+                                     f"given (params: {', '.join(sorted(map(repr, given))) or 'none'})") from None
+            out = np.asarray(out, dtype=float)
             if out.size != n:
                 raise ValueError(f"{where}: {what}(t, x, u, params) returned shape {out.shape}, expected ({n},)")
 

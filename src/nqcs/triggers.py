@@ -162,6 +162,23 @@ class TrackingErrorPhi:
         return float(eta @ eta)
 
 
+def _check_call(where: str, fn, params: str) -> None:
+    """Raise ``TypeError`` naming ``fn`` and its signature unless it accepts ``params`` as positional arguments
+    (a function whose signature Python cannot tell, a builtin for one, is left to its first call)."""
+    import inspect
+
+    try:
+        sig = inspect.signature(getattr(fn, "py_func", fn))     # a numba dispatcher: its Python function
+    except (TypeError, ValueError):
+        return
+    n = len(params.split(","))
+    try:
+        sig.bind(*range(n))
+    except TypeError as err:
+        name = getattr(fn, "__qualname__", None) or type(fn).__name__
+        raise TypeError(f"{where} {name}{sig} cannot be called as ({params}): {err}") from None
+
+
 class Trigger:
     """Base class; see the module docstring."""
 
@@ -217,9 +234,11 @@ class PaperETM(Trigger):
         object.__setattr__(self, "rho", check_nonnegative("trigger 'paper-etm'", "rho", self.rho))
         object.__setattr__(self, "lambda_bar", check_in_range("trigger 'paper-etm'", "lambda_bar", self.lambda_bar,
                                                               0.0, 1.0, hi_open=True))
-        for attr in ("W", "phi"):
-            if not callable(getattr(self, attr)):
-                raise TypeError(f"trigger 'paper-etm': {attr} must be callable, got {getattr(self, attr)!r}")
+        for attr, params in (("W", "e, mu, m, kappa, b, layout"), ("phi", "z, layout")):
+            fn = getattr(self, attr)
+            if not callable(fn):
+                raise TypeError(f"trigger 'paper-etm': {attr} must be callable, got {fn!r}")
+            _check_call(f"trigger 'paper-etm': {attr}", fn, params)
 
     def check_network(self, network) -> None:
         """Let ``W`` check itself against the network it is used on (e.g. :meth:`WeightedW.check_network`)."""
@@ -234,6 +253,10 @@ class PaperETM(Trigger):
             if isinstance(v, (bool, np.bool_)):
                 raise TypeError(f"trigger 'paper-etm': {what} returned the bool {v!r}; it must return a number "
                                 "(Assumptions 5 and 7)")
+            if not isinstance(v, (float, int)) and np.ndim(v) != 0:
+                fn = self.W if what == "W" else self.phi
+                name = getattr(fn, "__qualname__", None) or type(fn).__name__
+                raise TypeError(f"trigger 'paper-etm': {what} {name} returned {v!r}; it must return one number")
         gamma = self.gamma * w * w - self.rho * self.lambda_bar * ph    # eq (25), b_i = 0
         try:
             finite = math.isfinite(float(w)) and math.isfinite(float(ph))

@@ -266,7 +266,12 @@ def _sample(model, net, t, j, x, zhat, m_all):
     m_i = m_all[spec.gidx]
     # copies, as the compiled engine passes: a trigger (or its W, phi) that writes into its arguments
     # changes nothing the engine reads after it (zi is quantized below)
-    out = spec.network.trigger.evaluate(zi.copy(), ei.copy(), net.mu.copy(), m_i, net.kappa, spec.layout)
+    try:
+        out = spec.network.trigger.evaluate(zi.copy(), ei.copy(), net.mu.copy(), m_i, net.kappa, spec.layout)
+    except TypeError as err:
+        if not str(err).startswith("trigger "):       # the user's own error, as it was raised
+            raise
+        raise TypeError(f"network '{spec.network.name}', t={float(t)!r}: {err}") from None   # PaperETM's checks
     try:
         if isinstance(out, (bool, np.bool_)) or getattr(out, "dtype", None) == np.bool_:
             raise TypeError                  # a decision, not Gamma_i: False would read as 0 >= 0, "transmit"
