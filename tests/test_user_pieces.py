@@ -56,6 +56,18 @@ def test_a_plain_user_w_is_inlined_and_one_numba_cannot_inline_is_called():
         assert np.allclose(res.event_gamma, builtin.event_gamma, rtol=1e-12, equal_nan=True)
 
 
+def test_a_piece_numba_cannot_inline_is_not_tried_again_in_the_process(monkeypatch):
+    from nqcs.compile import pack
+
+    etm = dict(gamma=10.0, rho=0.1, lambda_bar=0.5, W=U.objmode_w)
+    both(linear_loop(trigger=nqcs.PaperETM(**etm)), 0.5)
+    calls = []
+    real = pack._hook_trials
+    monkeypatch.setattr(pack, "_hook_trials", lambda *a: calls.append(a[0].__name__) or real(*a))
+    res = both(linear_loop(trigger=nqcs.PaperETM(**etm)), 0.5)        # a new system: prepared again
+    assert calls == [] and res.meta["engine"] == "fast"
+
+
 def test_a_user_phi_equal_to_the_tracking_phi():
     etm = dict(gamma=10.0, rho=0.1, lambda_bar=0.5, W=nqcs.WeightedW(0.1))
     user = both(linear_loop(trigger=nqcs.PaperETM(phi=U.tracking_phi, **etm)))

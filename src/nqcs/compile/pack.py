@@ -299,6 +299,7 @@ def _trial(mod, k, p, args):
 
 
 _PIECES_TRIED = Memo()   # (kernel module, argument types, nodes): its pieces' trial calls passed
+_NOT_INLINED = Memo()    # kernel modules whose pieces numba compiled but could not inline into their hooks
 
 
 def _hook_trials(mod, pieces, HP, S, n_nodes):
@@ -506,6 +507,8 @@ def prepare(model):
     if bad:                                  # a rewritten function that disagrees with its returning form
         sizes = [None if k in bad else sz for k, sz in enumerate(sizes)]
         mod, cache_note = build_kernel(flow, pieces, sizes, model.n_x)
+    if mod.__name__ in _NOT_INLINED:         # its pieces could not be inlined (below): the module that calls them
+        mod, cache_note = build_kernel(flow, pieces, sizes, model.n_x, inline=False)
     from ..kernels.indirect import _fingerprint
 
     tried = (mod.__name__, _fingerprint((HP, S)), tuple(n_nodes)) if pieces else None
@@ -537,6 +540,7 @@ def prepare(model):
         except NotCompilable:
             # each piece compiled by itself (above), but not inlined into its hook: numba's inliner has limits
             # of its own; the module again, with the pieces called
+            _NOT_INLINED.add(mod.__name__)
             mod, cache_note = build_kernel(flow, pieces, sizes, model.n_x, inline=False)
             hooks(mod)
             tried = (mod.__name__,) + tried[1:]
