@@ -68,6 +68,30 @@ def test_a_piece_numba_cannot_inline_is_not_tried_again_in_the_process(monkeypat
     assert calls == [] and res.meta["engine"] == "fast"
 
 
+def test_pieces_with_star_args_run_compiled_as_the_plain_ones():
+    """numba's inliner takes no ``*args``: such pieces are called, not inlined, with the plain ones' answers."""
+    etm = dict(gamma=10.0, rho=0.1, lambda_bar=0.5)
+    zoom = nqcs.Zoom(mu0=1.0, omega=0.995)
+    pairs = [(dict(trigger=nqcs.PaperETM(W=U.star_w, **etm)), dict(trigger=nqcs.PaperETM(W=U.example_w, **etm))),
+             (dict(trigger=nqcs.PaperETM(phi=U.star_phi, **etm)), dict(trigger=nqcs.PaperETM(phi=U.tracking_phi, **etm))),
+             (dict(trigger=U.StarTrigger(0.01)), dict(trigger=U.EnergyTrigger(0.01))),
+             (dict(protocol=U.StarCycle()), dict(protocol=U.SampleCycle())),
+             (dict(quantizer=U.StarGrid(0.05), zoom=zoom, trigger="time"),
+              dict(quantizer=U.GridQuantizer(0.05), zoom=zoom, trigger="time"))]
+    for star, plain in pairs:
+        a, b = both(linear_loop(**star), 1.0), both(linear_loop(**plain), 1.0)
+        assert a.agrees_with(b), star
+
+
+def test_a_piece_numba_fails_on_in_its_own_way_falls_back_naming_it():
+    """numba's compiler raises a plain AssertionError on a W with ``**kw`` (no NumbaError): a fallback naming
+    the W, never that bare error out of simulate."""
+    sysm = linear_loop(trigger=nqcs.PaperETM(gamma=10.0, rho=0.1, lambda_bar=0.5, W=U.kw_w))
+    with pytest.warns(nqcs.FallbackWarning, match=r"network 'net': trigger W kw_w: numba cannot compile .*kw_w"):
+        res = nqcs.simulate(sysm, 0.5, **KW)
+    assert res.meta["engine"] == "reference" and res.success
+
+
 def test_a_user_phi_equal_to_the_tracking_phi():
     etm = dict(gamma=10.0, rho=0.1, lambda_bar=0.5, W=nqcs.WeightedW(0.1))
     user = both(linear_loop(trigger=nqcs.PaperETM(phi=U.tracking_phi, **etm)))

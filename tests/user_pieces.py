@@ -163,3 +163,48 @@ class LateShortQuantizer(Quantizer):
 
     def constants(self, dim):
         return math.inf, 0.05 * math.sqrt(dim), 0.0
+
+
+# pieces with *args: numba compiles them, its inliner cannot inline them (they are called)
+def star_w(e, mu, m, kappa, *rest):
+    ea = np.concatenate((nqcs.e_eta(e, rest[1]), e[rest[1].uc]))
+    return 0.1 * np.sqrt(np.sum(ea * ea)) + np.sqrt(np.sum(mu * mu))
+
+
+def star_phi(z, *rest):
+    d = nqcs.eta(z, rest[0])
+    return np.sum(d * d)
+
+
+@dataclass(frozen=True)
+class StarTrigger(Trigger):
+    threshold: float
+
+    def evaluate(self, z, e, *rest):
+        return float(e @ e) - self.threshold
+
+
+@dataclass(frozen=True)
+class StarCycle(Protocol):
+    def init_state(self, n_nodes):
+        return 0
+
+    def select(self, state, *rest):
+        return state % len(rest[1]), state + 1
+
+
+@dataclass(frozen=True)
+class StarGrid(Quantizer):
+    step: float
+    m: float = 10.0
+
+    def quantize(self, *zs):
+        return np.round(zs[0] / self.step) * self.step
+
+    def constants(self, dim):
+        return self.m, self.step * math.sqrt(dim) / 2.0, 0.0
+
+
+def kw_w(e, mu, m, kappa, b, layout, **kw):
+    """A W with ``**kw``: the reference engine calls it; numba's compiler fails on it with an AssertionError."""
+    return float(np.sqrt(np.sum(e * e)))

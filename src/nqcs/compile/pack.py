@@ -16,6 +16,7 @@ piece, compiled from its own method, so that overriding ``select`` can never be 
 from __future__ import annotations
 
 import math
+import os
 import weakref
 
 import numpy as np
@@ -272,6 +273,25 @@ def _fresh(self_value):
     return type(self_value)(*(v.copy() if isinstance(v, np.ndarray) else v for v in self_value))
 
 
+def _in_numba(err) -> bool:
+    """Whether ``err`` was raised inside numba's own Python code (its compiler: an inliner's
+    ``NotImplementedError`` or ``AssertionError``), not by the compiled function as it ran (an error of
+    compiled code is raised at the call, where no frame of numba's is)."""
+    import numba
+
+    root = os.path.dirname(numba.__file__) + os.sep
+    tb, last = err.__traceback__, None
+    while tb is not None:
+        last, tb = tb, tb.tb_next
+    return last is not None and last.tb_frame.f_code.co_filename.startswith(root)
+
+
+def _why(err) -> str:
+    from .pieces import first_line
+
+    return first_line(err) if str(err).strip() else type(err).__name__
+
+
 def _trial(mod, k, p, args):
     """Compile piece ``k`` by calling it once; NotCompilable with numba's reason, or the answer's fault."""
     from numba.core.errors import NumbaError
@@ -284,7 +304,9 @@ def _trial(mod, k, p, args):
         out = fn(*args)
     except NumbaError as err:
         raise NotCompilable(f"{p.where}: numba cannot compile {name}: {first_line(err)}") from None
-    except Exception:  # noqa: BLE001 - a run-time error at the trial point (say 0/0) is the run's business
+    except Exception as err:  # noqa: BLE001 - a run-time error at the trial point (say 0/0) is the run's business
+        if _in_numba(err):                 # numba's compiler failed in a way of its own: cannot compile
+            raise NotCompilable(f"{p.where}: numba cannot compile {name}: {_why(err)}") from None
         return
     if p.role in ("w", "phi", "gamma"):
         if isinstance(out, (bool, np.bool_)) or not isinstance(out, (int, float, np.integer, np.floating)):
@@ -319,8 +341,10 @@ def _hook_trials(mod, pieces, HP, S, n_nodes):
         except NumbaError as err:
             raise NotCompilable(f"{p.where}: numba cannot compile the call of "
                                 f"{getattr(p.fn, '__qualname__', p.fn)!r}: {first_line(err)}") from None
-        except Exception:  # noqa: BLE001 - run-time errors at the trial point are the run's business
-            pass
+        except Exception as err:  # noqa: BLE001 - run-time errors at the trial point are the run's business
+            if _in_numba(err):             # e.g. its inliner's NotImplementedError for a *args piece
+                raise NotCompilable(f"{p.where}: numba cannot compile the call of "
+                                    f"{getattr(p.fn, '__qualname__', p.fn)!r}: {_why(err)}") from None
 
 
 def prepare(model):

@@ -158,12 +158,12 @@ def _code_digest(objs) -> str:
         # not marshal.dumps: its output depends on reference counts (shared-object flags), so it differs
         # between processes for the same code
         h.update(code.co_code)
-        # not co_flags: numba's dispatcher, called under a profiler (cProfile), clears CO_OPTIMIZED and the
-        # __future__ flags of the user's own code object, which gave the same function a new key, and a compile,
-        # mid-process; what the flags tell of a function (*args, **kwargs, a generator) shows in its counts,
-        # names and bytecode
+        # of co_flags only *args and **kwargs (which numba keeps): its dispatcher, called under a profiler
+        # (cProfile), clears CO_OPTIMIZED and the __future__ flags of the user's own code object, which gave the
+        # same function a new key, and a compile, mid-process; the rest shows in the counts, names and bytecode
         h.update(repr((code.co_name, code.co_names, code.co_varnames, code.co_freevars, code.co_cellvars,
-                       code.co_argcount, code.co_posonlyargcount, code.co_kwonlyargcount)).encode())
+                       code.co_argcount, code.co_posonlyargcount, code.co_kwonlyargcount,
+                       code.co_flags & (inspect.CO_VARARGS | inspect.CO_VARKEYWORDS))).encode())
         for c in code.co_consts:
             if isinstance(c, _t.CodeType):
                 code_bytes(c)
@@ -589,6 +589,9 @@ class _Refs:
         it reads, would be served stale; this module's cache is keyed by :func:`_code_digest` instead.
         """
         why = None
+        code = getattr(python, "__code__", None)
+        if code is not None and code.co_flags & (inspect.CO_VARARGS | inspect.CO_VARKEYWORDS):
+            inline = False                 # numba's inliner takes no *args, **kwargs
         jit = 'njit(inline="always")' if inline else "njit"
         for obj in (compiled, python):
             if obj is None:
