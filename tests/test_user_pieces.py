@@ -308,3 +308,46 @@ def test_compiled_e_eta_is_the_layouts_e_eta_bit_for_bit(ends, values):
     want = lay.e_eta(e)
     bits = struct.Struct("<d").pack
     assert [bits(v) for v in got] == [bits(v) for v in want], (got, want)
+
+
+def test_a_second_process_tries_no_piece_again(tmp_path):
+    """What the trials found (a piece compiles and answers a number; a piece cannot be inlined) is remembered
+    beside the cached kernel: a later process on the machine compiles no piece by itself again."""
+    import subprocess
+    import sys
+    import uuid
+
+    (tmp_path / "trialw.py").write_text(
+        f"# {uuid.uuid4()}: a module of its own, so a kernel of its own\n"
+        "import numba\nimport numpy as np\nimport nqcs\n\n\n"
+        "def w(e, mu, m, kappa, b, layout):\n"
+        "    ea = np.concatenate((nqcs.e_eta(e, layout), e[layout.uc]))\n"
+        "    return 0.1 * np.sqrt(np.sum(ea * ea)) + np.sqrt(np.sum(mu * mu))\n\n\n"
+        "def w_obj(e, mu, m, kappa, b, layout):\n"
+        "    ea = np.concatenate((nqcs.e_eta(e, layout), e[layout.uc]))\n"
+        "    with numba.objmode(s='float64'):\n"
+        "        s = float(np.sum(ea * ea))\n"
+        "    return 0.1 * np.sqrt(s) + np.sqrt(np.sum(mu * mu))\n")
+    code = ("import sys, warnings\nwarnings.simplefilter('ignore')\nimport nqcs, trialw\n"
+            "from nqcs.compile import pack\nfrom helpers import linear_loop\n"
+            "calls = []\n"
+            "for name in ('_trial', '_hook_trials'):\n"
+            "    real = getattr(pack, name)\n"
+            "    setattr(pack, name, lambda *a, _r=real, _n=name: calls.append(_n) or _r(*a))\n"
+            "for fn in (trialw.w, trialw.w_obj):\n"
+            "    s = linear_loop(trigger=nqcs.PaperETM(gamma=10.0, rho=0.1, lambda_bar=0.5, W=fn))\n"
+            "    r = nqcs.simulate(s, 1.0, xp0=[1.0, -0.5], xr0=[0.0, 0.0], engine='fast')\n"
+            "    assert r.meta['engine'] == 'fast', r.meta['engine_info']\n"
+            "    mod = sys.modules[r.meta['engine_info']['kernel_cache'].split('/')[-1][:-3]]\n"
+            "    print(fn.__name__, int(r.transmissions.sum()), mod.u0.targetoptions.get('inline', 'never'))\n"
+            "print('CALLS', len(calls))\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), os.path.dirname(__file__),
+                                                       os.environ.get("PYTHONPATH", "")]))
+    outs = []
+    for _ in range(2):
+        r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+        outs.append(r.stdout.splitlines())
+    first, second = outs
+    assert first[:2] == second[:2] and first[0].endswith(" always") and first[1].endswith(" never")
+    assert first[2] != "CALLS 0" and second[2] == "CALLS 0"

@@ -15,9 +15,11 @@ piece, compiled from its own method, so that overriding ``select`` can never be 
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import weakref
+from pathlib import Path
 
 import numpy as np
 
@@ -324,6 +326,41 @@ _PIECES_TRIED = Memo()   # (kernel module, argument types, nodes): its pieces' t
 _NOT_INLINED = Memo()    # kernel modules whose pieces numba compiled but could not inline into their hooks
 
 
+# What was tried in a cached kernel module is remembered on the machine as well, in a file beside it: a trial
+# compiles each piece by itself (numba cannot cache those: their key would be the user's file alone), about
+# 0.5-1 s a piece in every process, each worker of a batch included. The module's name is the hash of its
+# text and of the code and globals of every user object it calls (generated._code_digest), so a mark holds
+# for as long as the module does; a module of this process only (no file) keeps its marks in memory.
+def _marks_file(mod):
+    f = getattr(mod, "__file__", None)
+    return Path(f).with_suffix(".tried") if f else None
+
+
+def _mark_key(tried, pieces) -> str:
+    kinds = [(type(pc.self_value).__module__, type(pc.self_value).__qualname__, getattr(pc.self_value, "_fields", None))
+             for pc in pieces]
+    return hashlib.sha256(repr((tried[1:], kinds)).encode()).hexdigest()[:32]
+
+
+def _marked(mod, key: str) -> bool:
+    f = _marks_file(mod)
+    try:
+        return f is not None and key in f.read_text(encoding="ascii").split()
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
+def _mark(mod, key: str) -> None:
+    f = _marks_file(mod)
+    if f is None:
+        return
+    try:
+        with open(f, "a", encoding="ascii") as fh:       # one short line: one write, appended whole
+            fh.write(key + "\n")
+    except OSError:
+        pass                                             # a cache folder nqcs cannot write: tried again next time
+
+
 def _hook_trials(mod, pieces, HP, S, n_nodes):
     """Compile the hooks (with the argument types the kernel uses) so that a typing fault names its piece."""
     from numba.core.errors import NumbaError
@@ -531,11 +568,14 @@ def prepare(model):
     if bad:                                  # a rewritten function that disagrees with its returning form
         sizes = [None if k in bad else sz for k, sz in enumerate(sizes)]
         mod, cache_note = build_kernel(flow, pieces, sizes, model.n_x)
-    if mod.__name__ in _NOT_INLINED:         # its pieces could not be inlined (below): the module that calls them
+    if pieces and (mod.__name__ in _NOT_INLINED or _marked(mod, "not-inlined")):
+        # its pieces could not be inlined (below): the module that calls them
         mod, cache_note = build_kernel(flow, pieces, sizes, model.n_x, inline=False)
     from ..kernels.indirect import _fingerprint
 
     tried = (mod.__name__, _fingerprint((HP, S)), tuple(n_nodes)) if pieces else None
+    if pieces and tried not in _PIECES_TRIED and _marked(mod, _mark_key(tried, pieces)):
+        _PIECES_TRIED.add(tried)         # tried in an earlier process on this machine
     if pieces and tried not in _PIECES_TRIED:
         mu_all = np.array(mu0, float)
         for k, pc in enumerate(pieces):
@@ -565,10 +605,12 @@ def prepare(model):
             # each piece compiled by itself (above), but not inlined into its hook: numba's inliner has limits
             # of its own; the module again, with the pieces called
             _NOT_INLINED.add(mod.__name__)
+            _mark(mod, "not-inlined")
             mod, cache_note = build_kernel(flow, pieces, sizes, model.n_x, inline=False)
             hooks(mod)
             tried = (mod.__name__,) + tried[1:]
         _PIECES_TRIED.add(tried)         # tried once per module and argument types in this process
+        _mark(mod, _mark_key(tried, pieces))
     if flow[0] == "indirect":
         from ..kernels.indirect import IndirectKernel
 
