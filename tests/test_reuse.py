@@ -425,3 +425,51 @@ def test_a_function_called_compiled_under_a_profiler_keeps_its_cache_key():
     finally:
         prof.disable()
     assert _code_digest([g]) == before
+
+
+def test_a_builtin_a_numpy_function_or_an_nqcs_function_bound_to_a_global_changes_the_digest():
+    """A helper module's ``op = math.sqrt`` edited to ``math.exp`` (or ``np.sum`` to ``np.max``, a ufunc, an
+    nqcs helper, the module bound to a name) had kept the kernel's key: the fast engine ran the old one."""
+    import cmath
+    import math
+
+    from nqcs.compile import layout
+    from nqcs.kernels.generated import _code_digest
+
+    g = {"np": np, "m": math}
+    exec("def f(x):\n    return OP(x) + R(x) + U(x) + L(x, x) + m.sqrt(1.0)\n", g)   # noqa: S102
+    seen = set()
+    for op, r, u, lay, m in ((math.sqrt, np.sum, np.sqrt, layout.e_eta, math),
+                             (math.exp, np.sum, np.sqrt, layout.e_eta, math),
+                             (math.exp, np.max, np.sqrt, layout.e_eta, math),
+                             (math.exp, np.max, np.exp, layout.e_eta, math),
+                             (math.exp, np.max, np.exp, layout.eta, math),
+                             (math.exp, np.max, np.exp, layout.eta, cmath)):
+        g.update(OP=op, R=r, U=u, L=lay, m=m)
+        seen.add(_code_digest([g["f"]]))
+        assert _code_digest([g["f"]]) in seen                        # the same values: the same digest
+    assert len(seen) == 6
+
+
+def test_a_helper_modules_alias_edited_on_disk_is_never_served_stale(tmp_path, monkeypatch):
+    import importlib
+    import sys
+
+    (tmp_path / "alias_hlp.py").write_text("import math\nop = math.sqrt\n")
+    (tmp_path / "alias_w.py").write_text("import numpy as np\nfrom alias_hlp import op\n\n\n"
+                                         "def w(e, mu, m, kappa, b, layout):\n    return op(np.sum(e * e) + 1e-3)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    runs = []
+    for src in ("import math\nop = math.sqrt\n", "import math\nop = math.exp\n"):
+        (tmp_path / "alias_hlp.py").write_text(src)
+        for name in ("alias_hlp", "alias_w"):
+            sys.modules.pop(name, None)
+        w = importlib.import_module("alias_w").w
+        sysm = linear_loop(trigger=nqcs.PaperETM(gamma=1.0, rho=0.5, lambda_bar=0.5, W=w))
+        fast = nqcs.simulate(sysm, 2.0, engine="fast", **KW)
+        assert fast.meta["engine"] == "fast", fast.meta["engine_info"]
+        assert fast.agrees_with(nqcs.simulate(sysm, 2.0, engine="reference", **KW), atol=1e-9), src
+        runs.append(int(fast.transmissions.sum()))
+    assert runs[0] != runs[1]
+    for name in ("alias_hlp", "alias_w"):
+        sys.modules.pop(name, None)

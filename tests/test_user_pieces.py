@@ -351,3 +351,37 @@ def test_a_second_process_tries_no_piece_again(tmp_path):
     first, second = outs
     assert first[:2] == second[:2] and first[0].endswith(" always") and first[1].endswith(" never")
     assert first[2] != "CALLS 0" and second[2] == "CALLS 0"
+
+
+def test_a_users_own_type_error_reaches_the_caller_unchanged_in_both_engines():
+    class MyTypeError(TypeError):
+        pass
+
+    def w(e, mu, m, kappa, b, layout):
+        raise MyTypeError("trigger threshold must be a float")
+
+    sysm = linear_loop(trigger=nqcs.PaperETM(gamma=10.0, rho=0.1, lambda_bar=0.5, W=w))
+    with pytest.raises(MyTypeError) as info:
+        nqcs.simulate(sysm, 0.3, engine="reference", **KW)
+    assert str(info.value) == "trigger threshold must be a float"
+
+
+@pytest.mark.parametrize("ret", [None, "1.0", [1.0]])
+def test_a_w_returning_no_number_is_named_with_its_network_and_time(ret):
+    def w(e, mu, m, kappa, b, layout):
+        return ret
+
+    sysm = linear_loop(trigger=nqcs.PaperETM(gamma=10.0, rho=0.1, lambda_bar=0.5, W=w))
+    with pytest.raises(nqcs.errors.PieceReturnError, match=r"network 'net', t=[0-9.e-]+: trigger 'paper-etm': W "
+                                                            r".*w returned .*; it must return one number"):
+        nqcs.simulate(sysm, 0.3, engine="reference", **KW)
+
+
+def test_an_njit_w_runs_in_both_engines_and_they_agree():
+    import numba
+
+    w = numba.njit(U.example_w)
+    sysm = linear_loop(trigger=nqcs.PaperETM(gamma=10.0, rho=0.1, lambda_bar=0.5, W=w))
+    fast = both(sysm, 1.0)
+    assert fast.agrees_with(both(linear_loop(trigger=nqcs.PaperETM(gamma=10.0, rho=0.1, lambda_bar=0.5,
+                                                                   W=U.example_w)), 1.0))

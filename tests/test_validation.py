@@ -212,3 +212,54 @@ def test_a_parameter_the_dynamics_read_but_were_not_given_is_named():
                                        r"given \(params: 'g'\)") as info:
         nqcs.simulate(sysm, 0.1, xp0=[0.1, 0.0], xr0=[0.0, 0.0])
     assert isinstance(info.value, nqcs.errors.ParamsKeyError)
+
+
+def test_a_key_error_that_is_not_the_parameters_fault_passes_as_it_was():
+    """A KeyError of a dict of the function's own, or of one nested in params, is not blamed on params."""
+    def own(t, x, u, p):
+        modes = {"fast": 2.0}
+        return np.array([x[1], -modes[p["mode"]] * x[0] + u[0]])
+
+    def nested(t, x, u, p):
+        return np.array([x[1], -p["gains"]["k2"] * x[0] + u[0]])
+
+    for f, params, key in ((own, {"mode": "slow"}, "'slow'"), (nested, {"gains": {"k1": 1.0}}, "'k2'")):
+        plant = nqcs.System(2, 1, 2, dynamics=f, output=lambda t, x, u, p: x.copy(), params=params, name="pend")
+        sysm = nqcs.NetworkedSystem(plant=plant, controller=pd_controller(),
+                                    networks=[nqcs.Network("n", [nqcs.Node("a", ["yp", "yr", "uc", "uf"])], T=0.01)])
+        with pytest.raises(KeyError) as info:
+            nqcs.simulate(sysm, 0.1, xp0=[0.1, 0.0], xr0=[0.0, 0.0])
+        assert type(info.value) is KeyError and str(info.value) == key
+
+
+def test_the_signature_read_is_that_of_what_is_called():
+    import functools
+
+    def inject(f):
+        @functools.wraps(f)
+        def g(e, mu, m, kappa, b, layout):
+            return f(e, mu, m, kappa, b, layout, 0.1)
+        return g
+
+    @inject
+    def w_omega(e, mu, m, kappa, b, layout, omega):
+        return omega
+
+    nqcs.PaperETM(gamma=1.0, rho=0.1, lambda_bar=0.5, W=w_omega)       # the wrapper takes six: accepted
+
+    class OddSignature:
+        @property
+        def __signature__(self):
+            raise RuntimeError("no signature here")
+
+        def __call__(self, e, mu, m, kappa, b, layout):
+            return 1.0
+
+    nqcs.PaperETM(gamma=1.0, rho=0.1, lambda_bar=0.5, W=OddSignature())  # left to its first call
+
+
+def test_agrees_with_refuses_a_tolerance_that_is_not_one():
+    res = nqcs.simulate(linear_loop(), 0.2, xp0=[1.0, -0.5], xr0=[0.0, 0.0], engine="reference")
+    for bad in (-1.0, float("nan"), "x", None):
+        with pytest.raises((ValueError, TypeError), match="agrees_with: atol"):
+            res.agrees_with(res, atol=bad)

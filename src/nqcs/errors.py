@@ -21,6 +21,7 @@ __all__ = [
     "CompileNotice",
     "TooLargeError",
     "ParamsKeyError",
+    "PieceReturnError",
     "check_finite",
     "check_positive",
     "check_nonnegative",
@@ -80,6 +81,14 @@ class ParamsKeyError(KeyError):
 
     def __str__(self) -> str:
         return str(self.args[0]) if self.args else ""
+
+
+class PieceReturnError(TypeError):
+    """A W or phi of ``PaperETM`` returned something other than one number (a bool, an array, ``None``).
+
+    The reference engine adds the network and the time to the message; a ``TypeError`` of the user's own
+    code passes as it was raised.
+    """
 
 
 class TooLargeError(ValueError, MemoryError):

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import STATUS_NAMES, STATUS_SUCCESS
+from .errors import STATUS_NAMES, STATUS_SUCCESS, check_nonnegative
 
 __all__ = ["SimulationResult", "load", "ResultFileError"]
 
@@ -335,6 +335,7 @@ class SimulationResult:
         """
         if not isinstance(other, SimulationResult):
             raise TypeError(f"agrees_with compares two SimulationResults, got {type(other).__name__}")
+        atol = check_nonnegative("agrees_with", "atol", atol)
         for k in _ARRAYS:
             a, b = getattr(self, k), getattr(other, k)
             if a.shape != b.shape:

@@ -48,6 +48,18 @@ def _names(where: str, what: str, names, n: int, prefix: str) -> tuple[str, ...]
     return names
 
 
+class _Watched(dict):
+    """A copy of a parameter dict that notes each key asked of it and missing (``System.check``)."""
+
+    def __init__(self, params):
+        super().__init__(params)
+        self.missed = []
+
+    def __missing__(self, key):
+        self.missed.append(key)
+        raise KeyError(key)
+
+
 @dataclass(frozen=True, eq=False)
 class LinearMap:
     """The callable ``(t, x, u, params) -> M x + N u``: linear dynamics or output.
@@ -194,15 +206,19 @@ class System:
         for what, fn, n in (("dynamics", self.dynamics, self.n_states), ("output", self.output, self.n_outputs)):
             if fn is None:
                 continue
+            # a plain dict of parameters is watched through a copy that notes the keys asked of it and
+            # missing: a KeyError is the parameters' fault only for such a key (not a dict of the function's
+            # own, nor one nested in params)
+            watched = _Watched(self.params) if type(self.params) is dict else None
             try:
-                out = fn(t, x, u, self.params)
+                out = fn(t, x, u, self.params if watched is None else watched)
             except KeyError as err:
                 key = err.args[0] if len(err.args) == 1 else None
-                given = self.params if isinstance(self.params, Mapping) else None
-                if given is None or not isinstance(key, (str, int)) or key in given:
+                if watched is None or not watched.missed or watched.missed[-1] != key:
                     raise
+                given = ", ".join(sorted(map(repr, self.params))) or "none"
                 raise ParamsKeyError(f"{where}: {what}(t, x, u, params) reads params[{key!r}], which is not "
-                                     f"given (params: {', '.join(sorted(map(repr, given))) or 'none'})") from None
+                                     f"given (params: {given})") from err
             out = np.asarray(out, dtype=float)
             if out.size != n:
                 raise ValueError(f"{where}: {what}(t, x, u, params) returned shape {out.shape}, expected ({n},)")

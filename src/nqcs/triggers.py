@@ -33,7 +33,7 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import check_in_range, check_nonnegative, check_positive, fmt_pair
+from .errors import PieceReturnError, check_in_range, check_nonnegative, check_positive, fmt_pair
 
 __all__ = ["Trigger", "TimeTriggered", "PaperETM", "NormW", "WeightedW", "TrackingErrorPhi", "TRIGGERS",
            "make_trigger", "omega_interval"]
@@ -162,14 +162,20 @@ class TrackingErrorPhi:
         return float(eta @ eta)
 
 
+def _python(fn):
+    """The Python function of a numba dispatcher (the reference engine runs that), else ``fn``."""
+    return fn.py_func if type(fn).__module__.startswith("numba.") and callable(getattr(fn, "py_func", None)) else fn
+
+
 def _check_call(where: str, fn, params: str) -> None:
     """Raise ``TypeError`` naming ``fn`` and its signature unless it accepts ``params`` as positional arguments
     (a function whose signature Python cannot tell, a builtin for one, is left to its first call)."""
     import inspect
 
     try:
-        sig = inspect.signature(getattr(fn, "py_func", fn))     # a numba dispatcher: its Python function
-    except (TypeError, ValueError):
+        # the signature of what is called: a decorator's wrapper, not the function it wraps (follow_wrapped)
+        sig = inspect.signature(_python(fn), follow_wrapped=False)
+    except Exception:  # noqa: BLE001 - no signature Python can tell (a builtin, an odd __signature__)
         return
     n = len(params.split(","))
     try:
@@ -247,16 +253,19 @@ class PaperETM(Trigger):
             check(network)
 
     def evaluate(self, z, e, mu, m, kappa, layout):
-        w = self.W(e, mu, m, kappa, 0, layout)
-        ph = self.phi(z, layout)
+        # an @njit W or phi: its Python function (numba cannot type the reference engine's NetworkLayout)
+        w = _python(self.W)(e, mu, m, kappa, 0, layout)
+        ph = _python(self.phi)(z, layout)
         for what, v in (("W", w), ("phi", ph)):
             if isinstance(v, (bool, np.bool_)):
-                raise TypeError(f"trigger 'paper-etm': {what} returned the bool {v!r}; it must return a number "
-                                "(Assumptions 5 and 7)")
-            if not isinstance(v, (float, int)) and np.ndim(v) != 0:
+                raise PieceReturnError(f"trigger 'paper-etm': {what} returned the bool {v!r}; it must return a "
+                                       "number (Assumptions 5 and 7)")
+            if not (isinstance(v, (float, int, np.floating, np.integer))
+                    or (isinstance(v, np.ndarray) and v.ndim == 0 and v.dtype.kind in "fiu")):
                 fn = self.W if what == "W" else self.phi
                 name = getattr(fn, "__qualname__", None) or type(fn).__name__
-                raise TypeError(f"trigger 'paper-etm': {what} {name} returned {v!r}; it must return one number")
+                raise PieceReturnError(f"trigger 'paper-etm': {what} {name} returned {v!r}; it must return one "
+                                       "number")
         gamma = self.gamma * w * w - self.rho * self.lambda_bar * ph    # eq (25), b_i = 0
         try:
             finite = math.isfinite(float(w)) and math.isfinite(float(ph))

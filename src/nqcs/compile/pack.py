@@ -345,8 +345,8 @@ def _mark_key(tried, pieces) -> str:
 def _marked(mod, key: str) -> bool:
     f = _marks_file(mod)
     try:
-        return f is not None and key in f.read_text(encoding="ascii").split()
-    except (OSError, UnicodeDecodeError):
+        return f is not None and key.encode() in f.read_bytes().split()      # bytes: a damaged file still reads
+    except OSError:
         return False
 
 

@@ -204,6 +204,12 @@ def _code_digest(objs) -> str:
             for name_, a in sorted(vars(v).items()):
                 if not name_.startswith("__"):
                     value(f"{tag}.{name_}", a, depth)
+        else:
+            # anything else by what it is: a builtin or numpy function, a ufunc, a class of numpy's or Python's
+            # (``op = math.sqrt`` in a helper module, edited to ``math.exp``, had kept the key: a stale kernel)
+            name = getattr(v, "__qualname__", None) or getattr(v, "__name__", None)
+            h.update(f"{tag} {type(v).__module__}.{type(v).__qualname__} {getattr(v, '__module__', None)}.{name}"
+                     .encode())
 
     def walk(obj, depth):
         py = getattr(obj, "py_func", obj)
@@ -220,6 +226,7 @@ def _code_digest(objs) -> str:
         seen.add(id(py))
         mod = getattr(py, "__module__", None) or ""
         if mod.split(".")[0] in ("nqcs", "numba", "numpy"):
+            h.update(f"lib {mod}.{getattr(py, '__qualname__', '')}".encode())      # which one, not its code
             return
         code_bytes(code)
         value(f"{py.__qualname__}.defaults", py.__defaults__)
@@ -252,6 +259,7 @@ def _code_digest(objs) -> str:
     def module(v, used, depth, on_path):
         # the attributes of a module the code names (``helpers.K``), and those of a module reached through
         # it (``pkg.sub.K``): every name the code uses is looked up in each module on the way
+        h.update(f"module {v.__name__}".encode())          # which module (``import cmath as m`` for ``math``)
         if v.__name__.split(".")[0] in ("nqcs", "numba", "numpy", "math", "cmath", "builtins") or id(v) in on_path:
             return
         on_path = on_path | {id(v)}

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from ..errors import STATUS_DIVERGED, STATUS_SUCCESS, NQCSError
+from ..errors import STATUS_DIVERGED, STATUS_SUCCESS, NQCSError, PieceReturnError
 from ..compile.evaluate import _split, divergence_message as _divergence_message, nonfinite_message, rhs, signals  # noqa: F401
 from ..quantizers import zoom_quantize
 
@@ -268,10 +268,8 @@ def _sample(model, net, t, j, x, zhat, m_all):
     # changes nothing the engine reads after it (zi is quantized below)
     try:
         out = spec.network.trigger.evaluate(zi.copy(), ei.copy(), net.mu.copy(), m_i, net.kappa, spec.layout)
-    except TypeError as err:
-        if not str(err).startswith("trigger "):       # the user's own error, as it was raised
-            raise
-        raise TypeError(f"network '{spec.network.name}', t={float(t)!r}: {err}") from None   # PaperETM's checks
+    except PieceReturnError as err:                   # PaperETM's checks of W and phi (a user's error passes)
+        raise PieceReturnError(f"network '{spec.network.name}', t={float(t)!r}: {err}") from None
     try:
         if isinstance(out, (bool, np.bool_)) or getattr(out, "dtype", None) == np.bool_:
             raise TypeError                  # a decision, not Gamma_i: False would read as 0 >= 0, "transmit"
