@@ -412,18 +412,25 @@ def main(argv=None):
         nqcs.simulate(sysm, 23.0, engine="fast", store="events", **rk_kw))
     log(f"RK45 (rtol 1e-6): {res['rk45_s'] * 1e3:.2f} ms, final-state error "
         f"{res['final_state_error']['fast (RK45, rtol 1e-6, atol 1e-9)']:.2e}")
-    one = median_time(lambda: nqcs.simulate(all_user_sys, 23.0, engine="fast", store="events", **kw), 3)[0]
     n_b = 1000 if not args.quick else 40
     xpb = np.random.default_rng(1).normal(scale=0.5, size=(n_b, 4))
-    # the median of three batches (a burst of load on this shared machine lands on one of them, not on all);
-    # the first also pays the workers' kernel loads
-    tb, raw["batch_user_1000_s"] = median_time(
-        lambda: nqcs.simulate_batch(all_user_sys, 23.0, xp0=xpb, xr0=ra.XR0, max_step=1e-3), 1 if args.quick else 3,
-        warmup=0)
+    # three rounds of (one run, median of five; then the batch), the efficiency the median of the rounds' own:
+    # one run measured apart from the batches had met a burst of load the batches did not (or the other way),
+    # 0.73 and 0.96 on one day; the first batch also pays the workers' kernel loads
+    single = lambda: nqcs.simulate(all_user_sys, 23.0, engine="fast", store="events", **kw)  # noqa: E731
+    ones, tbs, effs = [], [], []
+    for _ in range(1 if args.quick else 3):
+        ones.append(median_time(single, 5)[0])
+        t0 = time.perf_counter()
+        nqcs.simulate_batch(all_user_sys, 23.0, xp0=xpb, xr0=ra.XR0, max_step=1e-3)
+        tbs.append(time.perf_counter() - t0)
+        effs.append(n_b * ones[-1] / (tbs[-1] * os.cpu_count()))
+    one, tb = statistics.median(ones), statistics.median(tbs)
+    raw["batch_user_1000_s"], raw["batch_user_one_run_s"], raw["batch_user_efficiencies"] = tbs, ones, effs
     res["batch_user_1000_s"] = tb * (1000 / n_b)
-    res["batch_user_efficiency"] = n_b * one / (tb * os.cpu_count())
+    res["batch_user_efficiency"] = statistics.median(effs)
     log(f"batch of {n_b} user-function runs: {tb:.2f} s, parallel efficiency {res['batch_user_efficiency']:.2f} "
-        f"on {os.cpu_count()} cores (one run {one * 1e3:.1f} ms)")
+        f"on {os.cpu_count()} cores (rounds: {', '.join(f'{e:.2f}' for e in effs)}; one run {one * 1e3:.1f} ms)")
 
     # sanity: every variant simulates the same closed loop
     r = nqcs.simulate(sysm, 23.0, engine="fast", store="events", **kw)
