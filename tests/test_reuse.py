@@ -473,3 +473,33 @@ def test_a_helper_modules_alias_edited_on_disk_is_never_served_stale(tmp_path, m
     assert runs[0] != runs[1]
     for name in ("alias_hlp", "alias_w"):
         sys.modules.pop(name, None)
+
+
+def test_a_vectorized_or_cfunc_helper_a_jitclass_and_a_named_tuples_fields_change_the_digest():
+    """numba objects around user code (a @vectorize ufunc, a @cfunc, a jitclass) are hashed by the Python
+    code behind them, and a named tuple by its field names (numba reads ``op.a`` by name): each edit had kept
+    the kernel's key."""
+    import math
+    from collections import namedtuple
+
+    import numba
+    from numba.experimental import jitclass
+
+    from nqcs.kernels.generated import _code_digest
+
+    def make(src):
+        g = {"__name__": "digest_case", "math": math, "numba": numba, "jitclass": jitclass, "namedtuple": namedtuple}
+        exec(src, g)                                                  # noqa: S102 - a test's own text
+        exec("def f(x):\n    return OP(x)\n", g)                      # noqa: S102
+        return _code_digest([g["f"]])
+
+    for kind in ("vectorize", "cfunc"):
+        deco = "@numba.vectorize" if kind == "vectorize" else "@numba.cfunc('float64(float64)')"
+        a = make(f"{deco}\ndef OP(x):\n    return math.sqrt(x)\n")
+        assert a == make(f"{deco}\ndef OP(x):\n    return math.sqrt(x)\n")
+        assert a != make(f"{deco}\ndef OP(x):\n    return math.exp(x)\n"), kind
+    jc = ("@jitclass([('v', numba.float64)])\nclass OP:\n    def __init__(self, v):\n        self.v = v\n"
+          "    def get(self):\n        return math.{}(self.v)\n")
+    assert make(jc.format("sqrt")) == make(jc.format("sqrt")) != make(jc.format("exp"))
+    nt = "NT = namedtuple('NT', '{}')\nOP = NT(1.0, 30.0)\n"
+    assert make(nt.format("a b")) == make(nt.format("a b")) != make(nt.format("b a"))

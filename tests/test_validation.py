@@ -263,3 +263,36 @@ def test_agrees_with_refuses_a_tolerance_that_is_not_one():
     for bad in (-1.0, float("nan"), "x", None):
         with pytest.raises((ValueError, TypeError), match="agrees_with: atol"):
             res.agrees_with(res, atol=bad)
+
+
+def test_the_dynamics_get_their_params_as_given_and_a_missing_key_of_any_mapping_is_named():
+    import types
+
+    given = {"g": 9.81}
+
+    def same(t, x, u, p):
+        assert p is given and type(p) is dict                 # the very dict the user gave
+        return np.array([x[1], -p["g"] * x[0] + u[0]])
+
+    def caught(t, x, u, p):
+        try:
+            k = p["gain"]
+        except KeyError:
+            k = 1.0
+        return np.array([x[1], -k * {"a": 1.0}["gain"] * x[0] + u[0]])    # the function's own dict fails
+
+    def missing(t, x, u, p):
+        return np.array([x[1], -p["G"] * x[0] + u[0]])
+
+    def sysm(f, params):
+        plant = nqcs.System(2, 1, 2, dynamics=f, output=lambda t, x, u, p: x.copy(), params=params, name="pend")
+        return nqcs.NetworkedSystem(plant=plant, controller=pd_controller(), networks=[
+            nqcs.Network("n", [nqcs.Node("a", ["yp", "yr", "uc", "uf"])], T=0.01)])
+
+    kw = dict(xp0=[0.1, 0.0], xr0=[0.0, 0.0], engine="reference")
+    nqcs.simulate(sysm(same, given), 0.05, **kw)
+    with pytest.raises(KeyError) as info:
+        nqcs.simulate(sysm(caught, {"g": 1.0}), 0.05, **kw)
+    assert type(info.value) is KeyError
+    with pytest.raises(nqcs.errors.ParamsKeyError, match=r"reads params\['G'\]"):
+        nqcs.simulate(sysm(missing, types.MappingProxyType({"g": 9.81})), 0.05, **kw)

@@ -48,16 +48,35 @@ def _names(where: str, what: str, names, n: int, prefix: str) -> tuple[str, ...]
     return names
 
 
-class _Watched(dict):
-    """A copy of a parameter dict that notes each key asked of it and missing (``System.check``)."""
+_NONE = object()
 
-    def __init__(self, params):
-        super().__init__(params)
-        self.missed = []
+
+class _Watched(dict):
+    """A copy of a parameter mapping whose lookup of a missing key raises a ``KeyError`` it keeps."""
+
+    raised = None
 
     def __missing__(self, key):
-        self.missed.append(key)
-        raise KeyError(key)
+        self.raised = KeyError(key)
+        raise self.raised
+
+
+def _missing_param(fn, t, x, u, params):
+    """The key ``fn`` asked of ``params`` and did not find, when that lookup's own ``KeyError`` is what
+    ``fn`` raised; else ``_NONE``. Called after ``fn(t, x, u, params)`` raised a KeyError: ``fn`` runs again
+    on a watched copy (the run itself got ``params`` as they are), so a KeyError of a dict of the function's
+    own, of one nested in params, or raised anew after the function caught the first, is not blamed on them."""
+    if not isinstance(params, Mapping):
+        return _NONE
+    watched = _Watched(params)
+    try:
+        fn(t, x.copy(), u.copy(), watched)
+    except KeyError as err:
+        if err is watched.raised:
+            return err.args[0]
+    except Exception:  # noqa: BLE001 - a function that fails otherwise on the copy: its own error stands
+        pass
+    return _NONE
 
 
 @dataclass(frozen=True, eq=False)
@@ -206,15 +225,11 @@ class System:
         for what, fn, n in (("dynamics", self.dynamics, self.n_states), ("output", self.output, self.n_outputs)):
             if fn is None:
                 continue
-            # a plain dict of parameters is watched through a copy that notes the keys asked of it and
-            # missing: a KeyError is the parameters' fault only for such a key (not a dict of the function's
-            # own, nor one nested in params)
-            watched = _Watched(self.params) if type(self.params) is dict else None
             try:
-                out = fn(t, x, u, self.params if watched is None else watched)
+                out = fn(t, x, u, self.params)
             except KeyError as err:
-                key = err.args[0] if len(err.args) == 1 else None
-                if watched is None or not watched.missed or watched.missed[-1] != key:
+                key = _missing_param(fn, t, x, u, self.params)
+                if key is _NONE:
                     raise
                 given = ", ".join(sorted(map(repr, self.params))) or "none"
                 raise ParamsKeyError(f"{where}: {what}(t, x, u, params) reads params[{key!r}], which is not "

@@ -187,8 +187,10 @@ def _code_digest(objs) -> str:
             h.update(f"{tag} {v.dtype} {v.shape}".encode())
             h.update(np.ascontiguousarray(v).tobytes())
         elif isinstance(v, tuple):
-            # item by item: repr() shortens an array of over 1,000 entries to "...", hiding an edit inside it
-            h.update(f"{tag} tuple {len(v)}".encode())
+            # item by item: repr() shortens an array of over 1,000 entries to "...", hiding an edit inside it;
+            # a named tuple's class and field names too (numba reads op.a by the field's name)
+            h.update(f"{tag} tuple {len(v)} {type(v).__module__}.{type(v).__qualname__} "
+                     f"{getattr(type(v), '_fields', None)}".encode())
             for k, item in enumerate(v):
                 if hasattr(getattr(item, "py_func", item), "__code__"):
                     walk(item, depth + 1)                  # a function in a tuple global: numba calls it
@@ -197,6 +199,17 @@ def _code_digest(objs) -> str:
         elif isinstance(v, type) and v.__module__.split(".")[0] not in ("nqcs", "numba", "numpy", "builtins"):
             # a class (an IntEnum, a class attribute read as C.K): numba freezes the values it reads
             h.update(f"{tag} class {v.__qualname__}".encode())
+            ct = getattr(v, "class_type", None)            # a numba jitclass: its fields' types and its methods
+            if ct is not None and hasattr(ct, "jit_methods"):
+                h.update(repr(sorted((k, str(t)) for k, t in getattr(ct, "struct", {}).items())).encode())
+                for name_, fn in sorted(ct.jit_methods.items()):
+                    h.update(name_.encode())
+                    walk(fn, depth + 1)
+                for name_, acc in sorted(getattr(ct, "jit_props", {}).items()):
+                    for kind in sorted(acc):
+                        h.update(f"{name_}.{kind}".encode())
+                        walk(acc[kind], depth + 1)
+                return                                     # (its attributes are numba's, some named by address)
             members = getattr(v, "__members__", None)
             if members is not None:                        # an Enum: its members' values
                 for name_, m in members.items():
@@ -204,6 +217,19 @@ def _code_digest(objs) -> str:
             for name_, a in sorted(vars(v).items()):
                 if not name_.startswith("__"):
                     value(f"{tag}.{name_}", a, depth)
+        elif type(v).__module__.split(".")[0] == "numba":
+            from numba.core import types as nbt
+
+            if isinstance(v, nbt.Type):                    # a numba type (float64): by what it says
+                h.update(f"{tag} numba type {v}".encode())
+                return
+            # a @vectorize ufunc or a @cfunc: the Python function behind it (its body edited had kept the key);
+            # numba's own objects (objmode, literal_unroll) by their names
+            fns = [f for f in (getattr(getattr(v, "_dispatcher", None), "py_func", None), getattr(v, "_pyfunc", None))
+                   if f is not None]
+            h.update(f"{tag} {type(v).__module__}.{type(v).__qualname__}".encode())
+            for f in fns:
+                walk(f, depth + 1)
         else:
             # anything else by what it is: a builtin or numpy function, a ufunc, a class of numpy's or Python's
             # (``op = math.sqrt`` in a helper module, edited to ``math.exp``, had kept the key: a stale kernel)
