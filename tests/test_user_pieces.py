@@ -385,3 +385,16 @@ def test_an_njit_w_runs_in_both_engines_and_they_agree():
     fast = both(sysm, 1.0)
     assert fast.agrees_with(both(linear_loop(trigger=nqcs.PaperETM(gamma=10.0, rho=0.1, lambda_bar=0.5,
                                                                    W=U.example_w)), 1.0))
+
+
+def test_an_njit_w_calling_an_njit_helper_with_the_layout_runs_in_both_engines():
+    import numba
+
+    part = numba.njit(lambda e, layout: e[layout.uc])
+
+    @numba.njit
+    def w(e, mu, m, kappa, b, layout):
+        ea = part(e, layout)
+        return 0.1 * np.sqrt(np.sum(ea * ea)) + np.sqrt(np.sum(mu * mu)) + 0.01
+
+    both(linear_loop(trigger=nqcs.PaperETM(gamma=10.0, rho=0.1, lambda_bar=0.5, W=w)), 1.0)
