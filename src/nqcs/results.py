@@ -340,7 +340,7 @@ class SimulationResult:
             a, b = getattr(self, k), getattr(other, k)
             if a.shape != b.shape:
                 return False
-            exact = k.startswith("event_") and k != "event_gamma" or a.dtype.kind != "f" or b.dtype.kind != "f"
+            exact = (k.startswith("event_") and k != "event_gamma") or a.dtype.kind != "f" or b.dtype.kind != "f"
             if exact or atol == 0.0:
                 if not np.array_equal(a, b, equal_nan=a.dtype.kind == "f" and b.dtype.kind == "f"):
                     return False

@@ -167,19 +167,24 @@ def _python(fn):
     return fn.py_func if type(fn).__module__.startswith("numba.") and callable(getattr(fn, "py_func", None)) else fn
 
 
-_PACKED: dict = {}     # id(NetworkLayout) -> (the layout, kept alive, its PackedLayout)
-
-
-def _packed(layout):
-    """The :class:`~nqcs.compile.layout.PackedLayout` of a ``NetworkLayout`` (one per layout object)."""
+def _call_piece(fn, args, layout):
+    """``fn(*args, layout)``; an @njit ``fn``: its Python function, given the layout as the compiled engine
+    gives it (a PackedLayout: numba cannot type the reference engine's NetworkLayout, which a compiled helper
+    of the piece would receive)."""
+    py = _python(fn)
+    if py is fn:
+        return fn(*args, layout)
     got = _PACKED.get(id(layout))
     if got is None or got[0] is not layout:
         from .compile.layout import pack_layout
 
-        if len(_PACKED) >= 64:
+        if len(_PACKED) >= 64:             # (not compile.memo.Memo: this module sits below the compile package)
             _PACKED.clear()
         got = _PACKED[id(layout)] = (layout, pack_layout(layout))
-    return got[1]
+    return py(*args, got[1])
+
+
+_PACKED: dict = {}     # id(NetworkLayout) -> (the layout, kept alive, its PackedLayout)
 
 
 def _check_call(where: str, fn, params: str) -> None:
@@ -268,11 +273,8 @@ class PaperETM(Trigger):
             check(network)
 
     def evaluate(self, z, e, mu, m, kappa, layout):
-        # an @njit W or phi: its Python function, given the layout as the compiled engine gives it (a
-        # PackedLayout: numba cannot type the reference engine's NetworkLayout, which a compiled helper of the
-        # W's would receive)
-        w = _python(self.W)(e, mu, m, kappa, 0, _packed(layout) if _python(self.W) is not self.W else layout)
-        ph = _python(self.phi)(z, _packed(layout) if _python(self.phi) is not self.phi else layout)
+        w = _call_piece(self.W, (e, mu, m, kappa, 0), layout)
+        ph = _call_piece(self.phi, (z,), layout)
         for what, v in (("W", w), ("phi", ph)):
             if isinstance(v, (bool, np.bool_)):
                 raise PieceReturnError(f"trigger 'paper-etm': {what} returned the bool {v!r}; it must return a "
